@@ -1,0 +1,132 @@
+"""The `taichi-mas` command."""
+
+from __future__ import annotations
+
+import argparse
+import logging
+import sys
+from pathlib import Path
+
+from . import config as cfg
+
+PAPER_CONFIG = Path(__file__).resolve().parent.parent / "configs" / "paper_icma05.toml"
+
+
+def _common(p: argparse.ArgumentParser, arch=True):
+    p.add_argument("--set", dest="overrides", action="append", default=[], metavar="KEY=VALUE",
+                   help="override a config value, e.g. --set grid.nx=61 (repeatable)")
+    if arch:
+        p.add_argument("--arch", choices=("cpu", "gpu", "cuda", "vulkan"), default=None,
+                       help="Taichi backend (default: $TI_ARCH, else cpu); gpu falls back to cpu with a warning")
+        p.add_argument("--precision", choices=("f32", "f64"), default="f64",
+                       help="floating point type of the field (default f64); reductions are f64 always")
+    p.add_argument("--quiet", action="store_true", help="no progress bar, no summary")
+
+
+def build_parser() -> argparse.ArgumentParser:
+    ap = argparse.ArgumentParser(prog="taichi-mas", description=__doc__.strip() if __doc__ else None)
+    sub = ap.add_subparsers(dest="cmd", required=True)
+
+    p = sub.add_parser("run", help="run a scenario config; writes series.csv, summary.json, snapshots, animation")
+    p.add_argument("config")
+    p.add_argument("--out", default=None, help="output folder (default: out/<config name>)")
+    p.add_argument("--no-render", action="store_true", help="skip the animation")
+    _common(p)
+
+    p = sub.add_parser("check", help="validate a config without running it")
+    p.add_argument("config")
+    p.add_argument("--set", dest="overrides", action="append", default=[], metavar="KEY=VALUE")
+
+    p = sub.add_parser("paper", help="reproduce the paper: three modes, figures, report.md")
+    p.add_argument("--config", default=str(PAPER_CONFIG))
+    p.add_argument("--out", default="renders/paper_icma05")
+    p.add_argument("--no-render", action="store_true", help="skip the animation and figures")
+    _common(p)
+
+    p = sub.add_parser("plot", help="redraw the figures of a run (or of `paper`) folder without rerunning")
+    p.add_argument("dir")
+
+    p = sub.add_parser("bench", help="performance matrix against NumPy/SciPy baselines (JSON + table)")
+    p.add_argument("--quick", action="store_true", help="small matrix, under a minute")
+    p.add_argument("--out", default="benchmarks/results.json")
+    p.add_argument("--arch", choices=("cpu", "gpu", "cuda", "vulkan"), default=None)
+
+    p = sub.add_parser("sweep", help="run a sweep spec (base config + [sweep] table) in batches")
+    p.add_argument("spec")
+    p.add_argument("--out", required=True)
+    p.add_argument("--engine", choices=("local", "ray"), default="local")
+    p.add_argument("--address", default=None, help="Ray cluster address (default: start a local instance)")
+    p.add_argument("--workers", type=int, default=2)
+    p.add_argument("--resume", action="store_true", help="skip members already in DIR")
+    p.add_argument("--series", action="store_true", help="also write each member's series.csv")
+    p.add_argument("--batch", type=int, default=256, help="most members per batch")
+    _common(p)
+    return ap
+
+
+def main(argv=None) -> int:
+    args = build_parser().parse_args(argv)
+    logging.basicConfig(level=logging.WARNING, format="%(levelname)s: %(message)s")
+    try:
+        return _dispatch(args)
+    except cfg.ConfigError as e:
+        print(f"config error: {e}", file=sys.stderr)
+        return 2
+    except KeyboardInterrupt:
+        print("interrupted", file=sys.stderr)
+        return 130
+    except Exception as e:  # the run's own errors carry their fix; show them plainly
+        from .simulation import SimulationError
+        from .trackers import Diverged
+
+        if isinstance(e, (SimulationError, Diverged)):
+            print(f"error: {e}", file=sys.stderr)
+            return 3
+        raise
+
+
+def _dispatch(args) -> int:
+    from . import runtime
+
+    if args.cmd == "check":
+        sc = cfg.load(args.config, args.overrides)
+        print(f"{args.config}: ok — {sc.grid.nx} x {sc.grid.ny} nodes, {sc.n_steps} steps of {sc.time.dt} s, "
+              f"{sc.substeps} substep(s) each (stable bound: {sc.stable_substeps()}), "
+              f"{sc.n_robots} robots, {len(sc.obstacles)} obstacles, {len(sc.sources)} sources")
+        return 0
+    if args.cmd == "run":
+        sc = cfg.load(args.config, args.overrides)
+        runtime.init(args.arch, args.precision, seed=sc.run.seed)
+        from .runner import one_screen, run_scenario
+
+        out = Path(args.out or Path("out") / Path(args.config).stem)
+        res = run_scenario(sc, out, quiet=args.quiet, render=False if args.no_render else None)
+        if not args.quiet:
+            print(one_screen(res.summary, out))
+        return 0
+    if args.cmd == "paper":
+        from .paper import reproduce
+
+        sc = cfg.load(args.config, args.overrides)
+        runtime.init(args.arch, args.precision, seed=sc.run.seed)
+        reproduce(sc, Path(args.out), quiet=args.quiet, render=not args.no_render)
+        return 0
+    if args.cmd == "plot":
+        from .render.figures import plot_dir
+
+        for p in plot_dir(Path(args.dir)):
+            print(p)
+        return 0
+    if args.cmd == "bench":
+        from .bench import main as bench_main
+
+        return bench_main(quick=args.quick, out=Path(args.out), arch=args.arch)
+    if args.cmd == "sweep":
+        from .sweep import main as sweep_main
+
+        return sweep_main(args)
+    raise AssertionError(args.cmd)
+
+
+if __name__ == "__main__":
+    sys.exit(main())

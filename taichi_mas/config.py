@@ -1,0 +1,558 @@
+"""Scenario parameters: frozen dataclasses loaded from TOML.
+
+Every key has a unit and a meaning in the comment beside it; validation lives
+in one place (:func:`validate`), and every mistake raises :class:`ConfigError`
+naming the file, the dotted key and, for typos, the nearest valid key.
+"""
+
+from __future__ import annotations
+
+import difflib
+import math
+import tomllib
+import typing
+from dataclasses import dataclass, field, fields, is_dataclass, replace
+from pathlib import Path
+from typing import Any
+
+INF = math.inf
+
+
+class ConfigError(ValueError):
+    """A scenario config that cannot run; the message says what to change."""
+
+
+# --- the schema -------------------------------------------------------------
+
+@dataclass(frozen=True)
+class Grid:
+    nx: int = 31  # nodes along x, boundary nodes included (spec 1)
+    ny: int = 31  # nodes along y
+    Lx: float = 1.0  # domain width [length]
+    Ly: float = 1.0  # domain height [length]
+
+
+@dataclass(frozen=True)
+class Time:
+    T: float = 5.0  # simulated time [s]
+    dt: float = 0.002  # control step [s] (spec 2, 11)
+    substeps: int = 0  # field substeps per control step; 0 = smallest stable (spec 2)
+
+
+@dataclass(frozen=True)
+class Diffusion:
+    k: float = 0.01  # diffusivity [length^2/s]
+
+
+@dataclass(frozen=True)
+class Side:
+    type: str = "robin"  # "dirichlet": rho = C; "robin": d rho/dn = C1 + C2 rho (paper eqs. 4-5)
+    C: float = 0.0  # Dirichlet value [concentration]
+    C1: float = 0.0  # Robin constant [concentration/length]
+    C2: float = 0.0  # Robin coefficient [1/length]
+
+
+@dataclass(frozen=True)
+class Boundary:
+    x0: Side = Side()  # side x = 0
+    x1: Side = Side()  # side x = Lx
+    y0: Side = Side()  # side y = 0
+    y1: Side = Side()  # side y = Ly
+
+
+@dataclass(frozen=True)
+class Initial:
+    type: str = "zero"  # "zero" | "gaussian" | "file"
+    amplitude: float = 1.0  # gaussian peak [concentration]
+    center: tuple[float, float] = (0.5, 0.5)  # gaussian centre [length]
+    sigma: float = 0.05  # gaussian standard deviation [length]
+    path: str = ""  # .npy of shape (nx, ny), index [i, j] = node (i*hx, j*hy); relative to the config
+
+
+@dataclass(frozen=True)
+class Source:
+    strength: float = 0.0  # A0 [mass/s] (spec 4: mass = trapezoid integral)
+    profile: str = "constant"  # "constant": A0; "exp": A0*exp(-decay*t)
+    decay: float = 1.0  # [1/s], for profile "exp"
+    t_on: float = 0.0  # the source is on for t_on <= t < t_off [s]
+    t_off: float = INF
+    position: tuple[float, float] = (0.5, 0.5)  # [length]; the first waypoint when it moves
+    waypoints: tuple[tuple[float, float], ...] = ()  # further points visited in order [length]
+    speed: float = 0.0  # along the waypoints [length/s]
+
+
+@dataclass(frozen=True)
+class Sensors:
+    layout: str = "mesh"  # "mesh" | "nodes" | "list" | "none" (spec 5)
+    nx: int = 29  # mesh: points along x
+    ny: int = 29  # mesh: points along y
+    x_range: tuple[float, float] = (1 / 30, 29 / 30)  # mesh: first and last x [length]
+    y_range: tuple[float, float] = (1 / 30, 29 / 30)  # mesh: first and last y [length]
+    stride: int = 1  # nodes: every stride-th grid node, boundary included
+    points: tuple[tuple[float, float], ...] = ()  # list: explicit sensor positions [length]
+    noise_std: float = 0.0  # additive Gaussian reading noise [concentration]
+    noise_seed: int = 0  # seed of that noise (counter-based: same in a batch or alone)
+    safe_min: float = -0.001  # safe band lower bound [concentration] (paper Sec. V)
+    safe_max: float = 0.02  # safe band upper bound [concentration]
+
+
+@dataclass(frozen=True)
+class Robots:
+    layout: str = "list"  # "list": positions below; "grid": a near-square lattice; "random": uniform, seeded
+    positions: tuple[tuple[float, float], ...] = ()  # initial positions [length], robot 1 first
+    count: int = 0  # robots for layouts "grid" and "random" (ignored for "list")
+    seed: int = 0  # layout "random"
+    k_p: float = 3.0  # proportional gain toward the centroid [1/s^2] (paper eq. 10)
+    k_v: float = 1.0  # viscous damping [1/s] (paper eq. 10)
+    a_max: float = 1.0  # force (acceleration) saturation [length/s^2]
+    t_react: float = 0.2  # robots idle (no motion, no release) before this time [s]
+
+
+@dataclass(frozen=True)
+class Control:
+    mode: str = "cvt"  # "cvt" | "uniform" (robots stay) | "uncontrolled" (no release) (spec 10)
+    K_c: float = 0.0  # release gain [mass/s per unit concentration] (spec 7)
+    period: float = 0.1  # CVT recomputation period [s]
+
+
+@dataclass(frozen=True)
+class Voronoi:
+    model: str = "exact"  # "exact" | "gabriel" (paper Sec. IV-A, spec 6)
+    comm_radius: tuple[float, ...] = (INF,)  # R_i [length]: one value for all robots, or one per robot
+    max_overlap: int = 8  # gabriel: most cells one sensor may belong to (storage bound)
+    max_neighbours: int = 32  # gabriel: most Voronoi neighbours one robot may have
+
+
+@dataclass(frozen=True)
+class Obstacle:
+    waypoints: tuple[tuple[float, float], ...] = ()  # path [length], at least one point
+    speed: float = 0.3  # [length/s]; rests at the last waypoint (spec 9)
+    radius: float = 0.0  # [length]; distances are to the surface
+
+
+@dataclass(frozen=True)
+class Avoidance:
+    rho_0: float = 0.05  # influence range of the repulsive field [length] (paper eq. 8)
+    eta: float = 0.04  # repulsive gain [length^3/s^2] (paper eq. 8)
+
+
+@dataclass(frozen=True)
+class Render:
+    enabled: bool = True  # write an animation with `taichi-mas run`
+    stride: int = 25  # control steps between frames
+    fps: float = 20.0  # frames per second of the animation
+    width: int = 1024  # frame width [px] (two panels side by side)
+    height: int = 512  # frame height [px]
+    vmax: float = 0.0  # colour range +-vmax [concentration]; 0 = chosen from the run
+    max_view: int = 512  # field views are downsampled to at most this many nodes a side
+    palette_colors: int = 256  # GIF palette size (quantisation)
+    format: str = "gif"  # "gif" | "mp4" (mp4 needs imageio-ffmpeg)
+    snapshots: tuple[float, ...] = (0.6, 1.0, 1.3, 1.8, 3.0, 3.9, 4.2)  # times whose state is saved [s]
+
+
+@dataclass(frozen=True)
+class Run:
+    engine: str = "auto"  # "auto" | "fused" (one kernel runs many steps) | "parallel" (parallel per node)
+    chunk_steps: int = 0  # control steps per kernel launch / tracker check; 0 = automatic
+    seed: int = 0  # Taichi's random seed
+
+
+@dataclass(frozen=True)
+class Scenario:
+    name: str = "scenario"
+    description: str = ""
+    grid: Grid = Grid()
+    time: Time = Time()
+    diffusion: Diffusion = Diffusion()
+    boundary: Boundary = Boundary()
+    initial: Initial = Initial()
+    sources: tuple[Source, ...] = ()
+    sensors: Sensors = Sensors()
+    robots: Robots = Robots()
+    control: Control = Control()
+    voronoi: Voronoi = Voronoi()
+    obstacles: tuple[Obstacle, ...] = ()
+    avoidance: Avoidance = Avoidance()
+    render: Render = Render()
+    run: Run = Run()
+    sweep: dict = field(default_factory=dict)  # only read by `taichi-mas sweep`
+    source_file: str = ""  # where it was loaded from (not a TOML key)
+
+    # derived quantities used everywhere ------------------------------------
+    @property
+    def hx(self) -> float:
+        return self.grid.Lx / (self.grid.nx - 1)
+
+    @property
+    def hy(self) -> float:
+        return self.grid.Ly / (self.grid.ny - 1)
+
+    @property
+    def n_steps(self) -> int:
+        return int(round(self.time.T / self.time.dt))
+
+    @property
+    def period_steps(self) -> int:
+        return int(round(self.control.period / self.time.dt))
+
+    @property
+    def react_step(self) -> int:
+        return int(math.ceil(self.robots.t_react / self.time.dt - 1e-9))
+
+    def stable_substeps(self) -> int:
+        """Smallest s with k*(dt/s)*(1/hx^2+1/hy^2) <= 0.45 (spec 2)."""
+        lam = self.diffusion.k * self.time.dt * (1 / self.hx ** 2 + 1 / self.hy ** 2)
+        return max(1, math.ceil(lam / 0.45 - 1e-12))
+
+    @property
+    def substeps(self) -> int:
+        return self.time.substeps or self.stable_substeps()
+
+    @property
+    def robot_positions(self) -> tuple[tuple[float, float], ...]:
+        from .layouts import robot_positions
+
+        return robot_positions(self)
+
+    @property
+    def n_robots(self) -> int:
+        return len(self.robot_positions)
+
+
+TOP_LEVEL_NOT_KEYS = {"source_file"}
+
+
+# --- loading ----------------------------------------------------------------
+
+def load(path: str | Path, overrides: typing.Sequence[str] = ()) -> Scenario:
+    """Read a TOML scenario, apply ``dotted.key=value`` overrides, validate."""
+    path = Path(path)
+    try:
+        text = path.read_text()
+    except OSError as e:
+        raise ConfigError(f"{path}: cannot read the config ({e.strerror})") from None
+    try:
+        data = tomllib.loads(text)
+    except tomllib.TOMLDecodeError as e:
+        raise ConfigError(f"{path}: not valid TOML: {e}") from None
+    return from_dict(data, overrides, source=str(path))
+
+
+def from_dict(data: dict, overrides: typing.Sequence[str] = (), source: str = "<dict>") -> Scenario:
+    data = _deepcopy(data)
+    for item in overrides:
+        apply_override(data, item, source)
+    sc = _build(Scenario, data, "", source)
+    sc = replace(sc, source_file=source)
+    validate(sc)
+    return sc
+
+
+def _deepcopy(d):
+    if isinstance(d, dict):
+        return {k: _deepcopy(v) for k, v in d.items()}
+    if isinstance(d, list):
+        return [_deepcopy(v) for v in d]
+    return d
+
+
+def apply_override(data: dict, item: str, source: str = "--set") -> None:
+    """``grid.nx=64`` -> data['grid']['nx'] = 64, typed by the schema."""
+    if "=" not in item:
+        raise ConfigError(f"--set {item!r}: expected dotted.key=value, e.g. --set grid.nx=64")
+    key, raw = item.split("=", 1)
+    key = key.strip()
+    parts = key.split(".")
+    typ = schema_type(key, source)
+    value = _parse_value(raw.strip(), typ, key)
+    node = data
+    for i, p in enumerate(parts[:-1]):
+        if p.isdigit():  # sources.0.strength
+            idx = int(p)
+            if not isinstance(node, list) or idx >= len(node):
+                raise ConfigError(f"--set {key}: there is no entry {idx} in {'.'.join(parts[:i])}")
+            node = node[idx]
+        else:
+            node = node.setdefault(p, [] if parts[i + 1].isdigit() else {})
+    node[parts[-1]] = value
+
+
+def schema_type(key: str, source: str = "--set"):
+    """The annotation of a dotted key (list-of-table indices allowed)."""
+    cls: Any = Scenario
+    hints = None
+    typ = None
+    parts = key.split(".")
+    for i, p in enumerate(parts):
+        if p.isdigit():
+            continue
+        if not (isinstance(cls, type) and is_dataclass(cls)):
+            raise ConfigError(f"{source}: {key!r}: {'.'.join(parts[:i])} has no sub-keys")
+        hints = typing.get_type_hints(cls)
+        names = [f.name for f in fields(cls) if f.name not in TOP_LEVEL_NOT_KEYS]
+        if p not in names:
+            raise ConfigError(_unknown(source, ".".join(parts[:i + 1]), p, names))
+        typ = hints[p]
+        inner = _tuple_of_dataclass(typ)
+        cls = inner if inner else typ
+    return typ
+
+
+def _tuple_of_dataclass(typ):
+    if typing.get_origin(typ) is tuple:
+        args = typing.get_args(typ)
+        if len(args) == 2 and args[1] is Ellipsis and is_dataclass(args[0]):
+            return args[0]
+    return None
+
+
+def _parse_value(raw: str, typ, key: str):
+    try:
+        val = tomllib.loads(f"v = {raw}")["v"]
+    except tomllib.TOMLDecodeError:
+        val = raw  # a bare word: a string
+    if typ is float and isinstance(val, str) and val.lower() in ("inf", "+inf"):
+        val = INF
+    return val
+
+
+def _unknown(source: str, dotted: str, name: str, valid: list[str]) -> str:
+    near = difflib.get_close_matches(name, valid, n=1, cutoff=0.5)
+    hint = f"; did you mean {'.'.join(dotted.split('.')[:-1] + [near[0]])!r}?" if near else ""
+    return (f"{source}: unknown key {dotted!r}{hint} "
+            f"(valid here: {', '.join(valid)})")
+
+
+def _build(cls, data, prefix: str, source: str):
+    if not isinstance(data, dict):
+        raise ConfigError(f"{source}: {prefix or 'the config'} must be a table, got {type(data).__name__}")
+    hints = typing.get_type_hints(cls)
+    names = [f.name for f in fields(cls) if f.name not in TOP_LEVEL_NOT_KEYS]
+    for k in data:
+        if k not in names:
+            raise ConfigError(_unknown(source, f"{prefix}{k}", k, names))
+    kw = {}
+    for f in fields(cls):
+        if f.name not in data:
+            continue
+        kw[f.name] = _coerce(hints[f.name], data[f.name], f"{prefix}{f.name}", source)
+    return cls(**kw)
+
+
+def _coerce(typ, val, key: str, source: str):
+    if is_dataclass(typ):
+        return _build(typ, val, key + ".", source)
+    if typ is dict:
+        if not isinstance(val, dict):
+            raise ConfigError(f"{source}: {key} must be a table")
+        return val
+    inner = _tuple_of_dataclass(typ)
+    if inner is not None:
+        if isinstance(val, dict):
+            val = [val]
+        if not isinstance(val, list):
+            raise ConfigError(f"{source}: {key} must be a list of tables ([[{key}]])")
+        return tuple(_build(inner, v, f"{key}.{i}.", source) for i, v in enumerate(val))
+    if typ is bool:
+        if not isinstance(val, bool):
+            raise ConfigError(f"{source}: {key} must be true or false, got {val!r}")
+        return val
+    if typ is int:
+        if isinstance(val, bool) or not isinstance(val, int):
+            if isinstance(val, float) and val.is_integer():
+                return int(val)
+            raise ConfigError(f"{source}: {key} must be an integer, got {val!r}")
+        return val
+    if typ is float:
+        if isinstance(val, bool) or not isinstance(val, (int, float)):
+            raise ConfigError(f"{source}: {key} must be a number, got {val!r}")
+        return float(val)
+    if typ is str:
+        if not isinstance(val, str):
+            raise ConfigError(f"{source}: {key} must be a string, got {val!r}")
+        return val
+    if typing.get_origin(typ) is tuple:
+        args = typing.get_args(typ)
+        if isinstance(val, (int, float)) and not isinstance(val, bool) and args[-1] is Ellipsis and args[0] is float:
+            val = [val]  # comm_radius = 2.0 means the same for every robot
+        if not isinstance(val, list):
+            raise ConfigError(f"{source}: {key} must be a list, got {val!r}")
+        if args[-1] is Ellipsis:
+            return tuple(_coerce(args[0], v, f"{key}[{i}]", source) for i, v in enumerate(val))
+        if len(val) != len(args):
+            raise ConfigError(f"{source}: {key} must have {len(args)} entries, got {len(val)}")
+        return tuple(_coerce(a, v, f"{key}[{i}]", source) for i, (a, v) in enumerate(zip(args, val)))
+    raise TypeError(f"unsupported schema type {typ} for {key}")  # a bug in the schema, not the config
+
+
+# --- validation -------------------------------------------------------------
+
+CHOICES = {
+    "boundary.*.type": ("dirichlet", "robin"),
+    "initial.type": ("zero", "gaussian", "file"),
+    "sources.*.profile": ("constant", "exp"),
+    "sensors.layout": ("mesh", "nodes", "list", "none"),
+    "robots.layout": ("list", "grid", "random"),
+    "control.mode": ("cvt", "uniform", "uncontrolled"),
+    "voronoi.model": ("exact", "gabriel"),
+    "run.engine": ("auto", "fused", "parallel"),
+    "render.format": ("gif", "mp4"),
+}
+
+
+def _choice(src, key, val, choices):
+    if val not in choices:
+        near = difflib.get_close_matches(val, choices, n=1, cutoff=0.4)
+        hint = f"; did you mean {near[0]!r}?" if near else ""
+        raise ConfigError(f"{src}: {key} = {val!r} is not one of {', '.join(map(repr, choices))}{hint}")
+
+
+def _positive(src, key, val, allow_zero=False):
+    if not math.isfinite(val) and val != INF or (val < 0 if allow_zero else val <= 0):
+        raise ConfigError(f"{src}: {key} = {val!r} must be {'>= 0' if allow_zero else '> 0'}")
+
+
+def _inside(src, key, pt, sc: Scenario):
+    x, y = pt
+    if not (0 <= x <= sc.grid.Lx and 0 <= y <= sc.grid.Ly):
+        raise ConfigError(f"{src}: {key} = ({x}, {y}) lies outside the domain "
+                          f"[0, {sc.grid.Lx}] x [0, {sc.grid.Ly}]; move it inside or enlarge grid.Lx/grid.Ly")
+
+
+def validate(sc: Scenario) -> None:
+    """Every range check in one place; raises ConfigError."""
+    s = sc.source_file or "<config>"
+    g = sc.grid
+    for key in ("nx", "ny"):
+        if getattr(g, key) < 3:
+            raise ConfigError(f"{s}: grid.{key} = {getattr(g, key)} must be >= 3 (two boundary nodes and one inside)")
+    _positive(s, "grid.Lx", g.Lx)
+    _positive(s, "grid.Ly", g.Ly)
+    _positive(s, "time.T", sc.time.T)
+    _positive(s, "time.dt", sc.time.dt)
+    if abs(sc.n_steps * sc.time.dt - sc.time.T) > 1e-9 * sc.time.T:
+        raise ConfigError(f"{s}: time.T = {sc.time.T} is not a whole number of time.dt = {sc.time.dt}")
+    _positive(s, "diffusion.k", sc.diffusion.k, allow_zero=True)
+    if sc.time.substeps < 0:
+        raise ConfigError(f"{s}: time.substeps = {sc.time.substeps} must be >= 0 (0 = automatic)")
+    if sc.time.substeps:
+        lam = sc.diffusion.k * (sc.time.dt / sc.time.substeps) * (1 / sc.hx ** 2 + 1 / sc.hy ** 2)
+        if lam > 0.5:
+            raise ConfigError(
+                f"{s}: time.substeps = {sc.time.substeps} is unstable: k*dt_s*(1/hx^2+1/hy^2) = {lam:.4g} "
+                f"> 1/2 (spec 2). Use time.substeps >= {math.ceil(lam * sc.time.substeps / 0.5)} "
+                f"or 0 for the automatic {sc.stable_substeps()}")
+    for name in ("x0", "x1", "y0", "y1"):
+        side = getattr(sc.boundary, name)
+        _choice(s, f"boundary.{name}.type", side.type, CHOICES["boundary.*.type"])
+        for a in ("C", "C1", "C2"):
+            if not math.isfinite(getattr(side, a)):
+                raise ConfigError(f"{s}: boundary.{name}.{a} must be finite")
+    ini = sc.initial
+    _choice(s, "initial.type", ini.type, CHOICES["initial.type"])
+    if ini.type == "gaussian":
+        _positive(s, "initial.sigma", ini.sigma)
+    if ini.type == "file":
+        if not ini.path:
+            raise ConfigError(f"{s}: initial.type = 'file' needs initial.path (a .npy of shape ({g.nx}, {g.ny}))")
+    for i, src in enumerate(sc.sources):
+        k = f"sources.{i}"
+        _choice(s, f"{k}.profile", src.profile, CHOICES["sources.*.profile"])
+        if not math.isfinite(src.strength):
+            raise ConfigError(f"{s}: {k}.strength must be finite")
+        _positive(s, f"{k}.decay", src.decay, allow_zero=True)
+        if not src.t_off > src.t_on:
+            raise ConfigError(f"{s}: {k}: t_off = {src.t_off} must be after t_on = {src.t_on}")
+        _inside(s, f"{k}.position", src.position, sc)
+        for j, w in enumerate(src.waypoints):
+            _inside(s, f"{k}.waypoints[{j}]", w, sc)
+        _positive(s, f"{k}.speed", src.speed, allow_zero=True)
+    se = sc.sensors
+    _choice(s, "sensors.layout", se.layout, CHOICES["sensors.layout"])
+    if se.layout == "mesh":
+        if se.nx < 1 or se.ny < 1:
+            raise ConfigError(f"{s}: sensors.nx and sensors.ny must be >= 1")
+        _inside(s, "sensors.x_range/y_range (first corner)", (se.x_range[0], se.y_range[0]), sc)
+        _inside(s, "sensors.x_range/y_range (last corner)", (se.x_range[1], se.y_range[1]), sc)
+    if se.layout == "nodes" and se.stride < 1:
+        raise ConfigError(f"{s}: sensors.stride = {se.stride} must be >= 1")
+    if se.layout == "list":
+        if not se.points:
+            raise ConfigError(f"{s}: sensors.layout = 'list' needs sensors.points = [[x, y], ...]")
+        for j, p in enumerate(se.points):
+            _inside(s, f"sensors.points[{j}]", p, sc)
+    _positive(s, "sensors.noise_std", se.noise_std, allow_zero=True)
+    if not se.safe_min <= se.safe_max:
+        raise ConfigError(f"{s}: sensors.safe_min must be <= sensors.safe_max")
+    r = sc.robots
+    _choice(s, "robots.layout", r.layout, CHOICES["robots.layout"])
+    if r.layout != "list" and r.count < 1:
+        raise ConfigError(f"{s}: robots.layout = {r.layout!r} needs robots.count >= 1")
+    if r.layout == "list" and r.count and r.count != len(r.positions):
+        raise ConfigError(f"{s}: robots.count = {r.count} but robots.positions lists {len(r.positions)}; "
+                          "drop robots.count or use robots.layout = 'grid' | 'random'")
+    for j, p in enumerate(sc.robot_positions):
+        _inside(s, f"robots.positions[{j}] (robot {j + 1})", p, sc)
+    for a in ("k_p", "k_v"):
+        _positive(s, f"robots.{a}", getattr(r, a), allow_zero=True)
+    _positive(s, "robots.a_max", r.a_max)
+    _positive(s, "robots.t_react", r.t_react, allow_zero=True)
+    c = sc.control
+    _choice(s, "control.mode", c.mode, CHOICES["control.mode"])
+    _positive(s, "control.K_c", c.K_c, allow_zero=True)
+    _positive(s, "control.period", c.period)
+    if abs(sc.period_steps * sc.time.dt - c.period) > 1e-9 or sc.period_steps < 1:
+        raise ConfigError(f"{s}: control.period = {c.period} must be a whole multiple of time.dt = {sc.time.dt}")
+    v = sc.voronoi
+    _choice(s, "voronoi.model", v.model, CHOICES["voronoi.model"])
+    n = sc.n_robots
+    if len(v.comm_radius) not in (1, max(n, 1)):
+        raise ConfigError(f"{s}: voronoi.comm_radius has {len(v.comm_radius)} values; give one, or one per robot ({n})")
+    for j, R in enumerate(v.comm_radius):
+        _positive(s, f"voronoi.comm_radius[{j}]", R)
+    if v.max_overlap < 1 or v.max_neighbours < 1:
+        raise ConfigError(f"{s}: voronoi.max_overlap and voronoi.max_neighbours must be >= 1")
+    if n and se.layout == "none" and c.mode != "uncontrolled":
+        raise ConfigError(f"{s}: robots need sensors: set sensors.layout, or control.mode = 'uncontrolled'")
+    for i, ob in enumerate(sc.obstacles):
+        k = f"obstacles.{i}"
+        if not ob.waypoints:
+            raise ConfigError(f"{s}: {k}.waypoints needs at least one point [[x, y], ...]")
+        for j, w in enumerate(ob.waypoints):
+            _inside(s, f"{k}.waypoints[{j}]", w, sc)
+        _positive(s, f"{k}.speed", ob.speed, allow_zero=True)
+        _positive(s, f"{k}.radius", ob.radius, allow_zero=True)
+    _positive(s, "avoidance.rho_0", sc.avoidance.rho_0)
+    _positive(s, "avoidance.eta", sc.avoidance.eta, allow_zero=True)
+    rd = sc.render
+    _choice(s, "render.format", rd.format, CHOICES["render.format"])
+    for a in ("stride", "width", "height", "max_view"):
+        if getattr(rd, a) < 1:
+            raise ConfigError(f"{s}: render.{a} must be >= 1")
+    if rd.width < 64 or rd.height < 64:
+        raise ConfigError(f"{s}: render.width and render.height must be >= 64 pixels")
+    _positive(s, "render.fps", rd.fps)
+    if not 2 <= rd.palette_colors <= 256:
+        raise ConfigError(f"{s}: render.palette_colors must be in 2..256")
+    _choice(s, "run.engine", sc.run.engine, CHOICES["run.engine"])
+    if sc.run.chunk_steps < 0:
+        raise ConfigError(f"{s}: run.chunk_steps must be >= 0 (0 = automatic)")
+
+
+def to_dict(sc: Scenario) -> dict:
+    """The config in full, as JSON-friendly data (inf becomes the string 'inf')."""
+    def conv(x):
+        if is_dataclass(x):
+            return {f.name: conv(getattr(x, f.name)) for f in fields(x)}
+        if isinstance(x, (tuple, list)):
+            return [conv(v) for v in x]
+        if isinstance(x, dict):
+            return {k: conv(v) for k, v in x.items()}
+        if isinstance(x, float) and not math.isfinite(x):
+            return str(x)
+        return x
+    return conv(sc)
+
+
+__all__ = ["Scenario", "ConfigError", "load", "from_dict", "validate", "to_dict", "apply_override",
+           "schema_type"]

@@ -1,0 +1,157 @@
+"""The field: explicit Euler on the 5-point Laplacian (spec sections 1-4).
+
+    rho' = rho + dt_s * (k * L(rho) + f_d + f_c)
+
+``rho`` has shape (B, 2, nx, ny): member, ping-pong parity, node (i, j) at
+(i*hx, j*hy), j fastest in memory. Robin sides use the ghost node
+``rho_g = rho_(b-1) + 2h (C1 + C2 rho_b)``; Dirichlet nodes hold C (the y side
+wins where two Dirichlet sides meet). Point sources add mass A*dt_s per
+substep, splatted bilinearly and divided by the trapezoid area w*hx*hy, so the
+trapezoid mass M = sum w rho hx hy gains exactly A*dt_s.
+
+The functions here work on one member and one row; :mod:`taichi_mas.engine`
+either loops over them serially inside one kernel (small grids, batches) or
+launches them in parallel over rows (large grids).
+"""
+
+
+import taichi as ti
+
+from . import params as I
+
+X0, X1, Y0, Y1 = 0, 1, 2, 3
+
+
+@ti.func
+def is_dirichlet(IP: ti.template(), b, side):
+    return IP[b, I.BC_DIRICHLET + side] == 1
+
+
+@ti.func
+def fixed_value(P: ti.template(), IP: ti.template(), b, i, j, nx, ny):
+    """(is the node Dirichlet, its value), with the spec's corner rule."""
+    fixed = False
+    val = 0.0
+    if (j == 0 and is_dirichlet(IP, b, Y0)) or (j == ny - 1 and is_dirichlet(IP, b, Y1)):
+        fixed = True
+        side = Y0 if j == 0 else Y1
+        val = P[b, I.BC_C + 3 * side]
+    elif (i == 0 and is_dirichlet(IP, b, X0)) or (i == nx - 1 and is_dirichlet(IP, b, X1)):
+        fixed = True
+        side = X0 if i == 0 else X1
+        val = P[b, I.BC_C + 3 * side]
+    return fixed, val
+
+
+@ti.func
+def diffuse_row(rho: ti.template(), P: ti.template(), IP: ti.template(), b, p, i):
+    """Row i of one substep: rho[b, 1-p, i, :] from rho[b, p, :, :]."""
+    real = rho.dtype
+    nx = ti.static(rho.shape[2])
+    ny = ti.static(rho.shape[3])
+    q = 1 - p
+    k = P[b, I.K]
+    dt_s = P[b, I.DT_S]
+    hx = P[b, I.HX]
+    hy = P[b, I.HY]
+    cx = ti.cast(k * dt_s / (hx * hx), real)
+    cy = ti.cast(k * dt_s / (hy * hy), real)
+    # The x-neighbours of this row. On a Robin side the missing neighbour is
+    # the ghost rho_(inner) + 2h(C1 + C2 rho): a constant plus a multiple of
+    # the centre value, folded into (gx, ax) so the inner loop has no branch.
+    im = i - 1
+    ip = i + 1
+    gx = ti.cast(0.0, real)
+    ax = ti.cast(0.0, real)
+    if i == 0:
+        im = 1
+        gx = ti.cast(2.0 * hx * P[b, I.BC_C1 + 3 * X0], real)
+        ax = ti.cast(2.0 * hx * P[b, I.BC_C2 + 3 * X0], real)
+    if i == nx - 1:
+        ip = nx - 2
+        gx = ti.cast(2.0 * hx * P[b, I.BC_C1 + 3 * X1], real)
+        ax = ti.cast(2.0 * hx * P[b, I.BC_C2 + 3 * X1], real)
+    x_fixed = (i == 0 and is_dirichlet(IP, b, X0)) or (i == nx - 1 and is_dirichlet(IP, b, X1))
+    if x_fixed:
+        side = X0 if i == 0 else X1
+        cval = ti.cast(P[b, I.BC_C + 3 * side], real)
+        for j in range(ny):
+            rho[b, q, i, j] = cval
+    else:
+        for j in range(1, ny - 1):
+            c = rho[b, p, i, j]
+            lap_x = rho[b, p, im, j] + rho[b, p, ip, j] + gx + ax * c - 2 * c
+            lap_y = rho[b, p, i, j - 1] + rho[b, p, i, j + 1] - 2 * c
+            rho[b, q, i, j] = c + cx * lap_x + cy * lap_y
+    # the two y-ends of the row (Dirichlet there wins over everything)
+    for e in ti.static(range(2)):
+        j = 0 if e == 0 else ny - 1
+        jn = 1 if e == 0 else ny - 2
+        side = Y0 if e == 0 else Y1
+        if is_dirichlet(IP, b, side):
+            rho[b, q, i, j] = ti.cast(P[b, I.BC_C + 3 * side], real)
+        elif not x_fixed:
+            c = rho[b, p, i, j]
+            gy = ti.cast(2.0 * hy * P[b, I.BC_C1 + 3 * side], real)
+            ay = ti.cast(2.0 * hy * P[b, I.BC_C2 + 3 * side], real)
+            lap_x = rho[b, p, im, j] + rho[b, p, ip, j] + gx + ax * c - 2 * c
+            lap_y = 2 * rho[b, p, i, jn] + gy + ay * c - 2 * c
+            rho[b, q, i, j] = c + cx * lap_x + cy * lap_y
+
+
+@ti.func
+def trapezoid_weight(i, j, nx, ny):
+    wx = 0.5 if (i == 0 or i == nx - 1) else 1.0
+    wy = 0.5 if (j == 0 or j == ny - 1) else 1.0
+    return wx * wy
+
+
+@ti.func
+def splat(rho: ti.template(), P: ti.template(), IP: ti.template(), b, q, x, y, amount):
+    """Add `amount` of mass at (x, y) to rho[b, q]: bilinear shares / (w hx hy)."""
+    real = rho.dtype
+    nx = ti.static(rho.shape[2])
+    ny = ti.static(rho.shape[3])
+    hx = P[b, I.HX]
+    hy = P[b, I.HY]
+    fx = x / hx
+    fy = y / hy
+    i0 = ti.min(ti.max(ti.cast(ti.floor(fx), ti.i32), 0), nx - 2)
+    j0 = ti.min(ti.max(ti.cast(ti.floor(fy), ti.i32), 0), ny - 2)
+    tx = ti.min(ti.max(fx - i0, 0.0), 1.0)
+    ty = ti.min(ti.max(fy - j0, 0.0), 1.0)
+    for c in range(4):
+        di = c // 2
+        dj = c % 2
+        wgt = (tx if di == 1 else 1.0 - tx) * (ty if dj == 1 else 1.0 - ty)
+        ii = i0 + di
+        jj = j0 + dj
+        fixed, _ = fixed_value(P, IP, b, ii, jj, nx, ny)
+        if wgt != 0.0 and not fixed:
+            area = trapezoid_weight(ii, jj, nx, ny) * hx * hy
+            rho[b, q, ii, jj] += ti.cast(amount * wgt / area, real)
+
+
+@ti.func
+def row_mass(rho: ti.template(), b, p, i) -> ti.f64:
+    """sum_j w_ij rho_ij over row i, in f64 (hx*hy applied by the caller)."""
+    nx = ti.static(rho.shape[2])
+    ny = ti.static(rho.shape[3])
+    s = 0.0
+    for j in range(1, ny - 1):
+        s += ti.cast(rho[b, p, i, j], ti.f64)
+    s += 0.5 * (ti.cast(rho[b, p, i, 0], ti.f64) + ti.cast(rho[b, p, i, ny - 1], ti.f64))
+    if i == 0 or i == nx - 1:
+        s *= 0.5
+    return s
+
+
+@ti.func
+def source_rate(S: ti.template(), b, k, t):
+    """A_k(t) [mass/s]: constant or exponential decay, inside [t_on, t_off)."""
+    a = S[b, k, I.S_A0]
+    if S[b, k, I.S_PROFILE] == 1.0:
+        a *= ti.exp(-S[b, k, I.S_DECAY] * t)
+    if t < S[b, k, I.S_TON] or t >= S[b, k, I.S_TOFF]:
+        a = 0.0
+    return a

@@ -1,0 +1,327 @@
+"""The time step as kernels: one step of spec section 11 for every member.
+
+Two drivers share the per-item functions of :mod:`diffusion`, :mod:`cells`
+and :mod:`motion`:
+
+- ``advance_fused``: one kernel advances many control steps; its only
+  parallel loop is over batch members, and each member runs serially inside.
+  Small grids are launch-bound (a parallel loop over a 31 x 31 grid costs
+  about 150 us to wake the thread pool), so this is what they, and batches of
+  them, use.
+- the ``*_parallel`` kernels: one step as a handful of launches, each parallel
+  over (member, row), (member, sensor) or (member, robot). Large grids use it.
+
+Both produce the same numbers: the order of every floating-point sum is fixed
+(serial per row or per sensor block), except the f64 atomics into cell
+accumulators, whose order can differ between the parallel and the fused path.
+"""
+
+
+import taichi as ti
+
+from . import cells, diffusion, motion
+from . import params as I
+from .motion import vec2
+
+# series columns
+C_T, C_MASS, C_SUM, C_SAFE, C_OVERLAP, C_UNAVOIDABLE = range(6)
+N_BASE = 6
+R_X, R_Y, R_VX, R_VY, R_CX, R_CY, R_U, R_DOBS = range(8)
+N_PER_ROBOT = 8
+NAN = float("nan")
+
+
+def n_columns(n_robots: int) -> int:
+    return N_BASE + N_PER_ROBOT * n_robots
+
+
+# --- pieces of a step, per member ---------------------------------------------
+
+@ti.func
+def rcol(r, k):
+    return N_BASE + N_PER_ROBOT * r + k
+
+
+@ti.func
+def is_active(st: ti.template(), b, n):
+    return n >= st.IP[b, I.REACT_STEP]
+
+
+@ti.func
+def control_due(st: ti.template(), b, n):
+    return is_active(st, b, n) and n % st.IP[b, I.PERIOD_STEPS] == 0
+
+
+@ti.func
+def nearest_obstacle_distance(st: ti.template(), b, r, t):
+    d = NAN
+    if ti.static(st.n_obstacles > 0):
+        d = 1e300
+        p = cells.robot_p(st, b, r)
+        for o in range(st.n_obstacles):
+            po, _ = motion.path_state(st.ob_wp, st.ob_nwp, st.ob_par[b, o, 0], b, o, t)
+            d = ti.min(d, (po - p).norm() - st.ob_par[b, o, 1])
+    return d
+
+
+@ti.func
+def record_robots(st: ti.template(), b, row, n):
+    t = n * st.P[b, I.DT]
+    for r in range(st.n_robots):
+        st.series[b, row, rcol(r, R_X)] = st.pos[b, r, 0]
+        st.series[b, row, rcol(r, R_Y)] = st.pos[b, r, 1]
+        st.series[b, row, rcol(r, R_VX)] = st.vel[b, r, 0]
+        st.series[b, row, rcol(r, R_VY)] = st.vel[b, r, 1]
+        st.series[b, row, rcol(r, R_CX)] = st.centroid[b, r, 0]
+        st.series[b, row, rcol(r, R_CY)] = st.centroid[b, r, 1]
+        st.series[b, row, rcol(r, R_U)] = st.release[b, r]
+        st.series[b, row, rcol(r, R_DOBS)] = nearest_obstacle_distance(st, b, r, t)
+
+
+@ti.func
+def field_mass(st: ti.template(), b, p):
+    m = 0.0
+    for i in range(st.nx):
+        m += diffusion.row_mass(st.rho, b, p, i)
+    return m * st.P[b, I.HX] * st.P[b, I.HY]
+
+
+@ti.func
+def add_sources(st: ti.template(), b, q, t):
+    """Disturbances at time t (start of the substep) and the actuators."""
+    dt_s = st.P[b, I.DT_S]
+    for k in range(st.n_sources):
+        a = diffusion.source_rate(st.src, b, k, t)
+        if a != 0.0:
+            pos, _ = motion.path_state(st.src_wp, st.src_nwp, st.src[b, k, I.S_SPEED], b, k, t)
+            diffusion.splat(st.rho, st.P, st.IP, b, q, pos[0], pos[1], a * dt_s)
+    for r in range(st.n_robots):
+        u = st.release[b, r]
+        if u != 0.0:
+            diffusion.splat(st.rho, st.P, st.IP, b, q, st.pos[b, r, 0], st.pos[b, r, 1], -u * dt_s)
+
+
+@ti.func
+def robot_step(st: ti.template(), b, r, n):
+    """Spec 11 item 6 for robot r; returns 1 if a collision was unavoidable."""
+    unavoidable = 0
+    if is_active(st, b, n) and st.IP[b, I.MODE] == 0:
+        dt = st.P[b, I.DT]
+        t = n * dt
+        a_max = st.P[b, I.A_MAX]
+        p = cells.robot_p(st, b, r)
+        v = vec2(st.vel[b, r, 0], st.vel[b, r, 1])
+        c = vec2(st.centroid[b, r, 0], st.centroid[b, r, 1])
+        f = -st.P[b, I.K_P] * (p - c) - st.P[b, I.K_V] * v
+        for o in range(st.n_obstacles):
+            po, vo = motion.path_state(st.ob_wp, st.ob_nwp, st.ob_par[b, o, 0], b, o, t)
+            fr, un = motion.repulsive_force(p, v, po, vo, st.ob_par[b, o, 1],
+                                            st.P[b, I.RHO_0], st.P[b, I.ETA], a_max)
+            f += fr
+            unavoidable |= un
+        f = motion.saturate(f, a_max)
+        p, v = motion.integrate(p, v, f, dt, st.P[b, I.LX], st.P[b, I.LY])
+        st.pos[b, r, 0] = p[0]
+        st.pos[b, r, 1] = p[1]
+        st.vel[b, r, 0] = v[0]
+        st.vel[b, r, 1] = v[1]
+    return unavoidable
+
+
+# --- the fused driver -----------------------------------------------------------
+
+@ti.func
+def observe_member(st: ti.template(), b, n, p, row):
+    """Spec 11 items 1-4 for member b at step n (serial)."""
+    s_sum = 0.0
+    n_safe = 0
+    lo = st.P[b, I.SAFE_MIN]
+    hi = st.P[b, I.SAFE_MAX]
+    sd = st.P[b, I.NOISE_STD]
+    due = control_due(st, b, n)
+    if ti.static(st.n_robots == 0 or st.gabriel):
+        due = True  # read in sensor order below
+    if due:
+        for s in range(st.n_sensors):
+            r = cells.read_sensor(st, b, s, n, p, sd)
+            s_sum += r
+            n_safe += cells.is_safe(r, lo, hi)
+    if ti.static(st.n_robots > 0):
+        if control_due(st, b, n):
+            for r in range(st.n_robots):
+                cells.clear_cells(st, b, r)
+            n_over = 0
+            if ti.static(st.gabriel):
+                for r in range(st.n_robots):
+                    cells.gabriel_robot(st, b, r)
+                for s in range(st.n_sensors):
+                    n_over += cells.assign_gabriel(st, b, s)
+            else:
+                for s in range(st.n_sensors):
+                    cells.assign_exact(st, b, s)
+            for r in range(st.n_robots):
+                cells.finish_centroid(st, b, r)
+            cells.build_cell_lists(st, b)
+            st.overlap[b] = n_over / ti.max(st.n_sensors, 1)
+        # each cell's readings summed in cell order; when no cell update was
+        # due this step, the exact cells read their sensors in the same pass
+        for r in range(st.n_robots):
+            acc = 0.0
+            for e in range(st.cell_start[b, r], st.cell_start[b, r + 1]):
+                s = st.cell_members[b, e]
+                val = 0.0
+                if due:
+                    val = ti.cast(st.reading[b, s], ti.f64)
+                else:
+                    val = cells.read_sensor(st, b, s, n, p, sd)
+                    s_sum += val
+                    n_safe += cells.is_safe(val, lo, hi)
+                acc += val
+            st.cell_sum[b, r] = acc
+        release_on = is_active(st, b, n) and st.IP[b, I.MODE] != 2
+        for r in range(st.n_robots):
+            cells.release_rate(st, b, r, release_on)
+    st.series[b, row, C_T] = n * st.P[b, I.DT]
+    st.series[b, row, C_MASS] = field_mass(st, b, p)
+    st.series[b, row, C_SUM] = s_sum
+    st.series[b, row, C_SAFE] = n_safe / ti.max(st.n_sensors, 1)
+    st.series[b, row, C_OVERLAP] = st.overlap[b]
+    st.series[b, row, C_UNAVOIDABLE] = 0.0
+    record_robots(st, b, row, n)
+
+
+@ti.kernel
+def advance_fused(st: ti.template(), n0: ti.i32, n_steps: ti.i32, p0: ti.i32, observe_last: ti.i32,
+                  serial: ti.template()):
+    """Steps n0 .. n0+n_steps-1 of every member; rows 0.. of st.series.
+
+    With observe_last, also items 1-4 at step n0+n_steps (the final row).
+    """
+    if ti.static(serial):
+        ti.loop_config(serialize=True)
+    for b in range(st.B):
+        p = p0
+        for m in range(n_steps + observe_last):
+            n = n0 + m
+            observe_member(st, b, n, p, m)
+            if m < n_steps:
+                t = n * st.P[b, I.DT]
+                dt_s = st.P[b, I.DT_S]
+                for sub in range(st.substeps):
+                    for i in range(st.nx):
+                        diffusion.diffuse_row(st.rho, st.P, st.IP, b, p, i)
+                    add_sources(st, b, 1 - p, t + sub * dt_s)
+                    p = 1 - p
+                un = 0
+                for r in range(st.n_robots):
+                    un += robot_step(st, b, r, n)
+                st.series[b, m, C_UNAVOIDABLE] = un
+
+
+# --- the parallel driver ----------------------------------------------------------
+
+@ti.kernel
+def read_parallel(st: ti.template(), n: ti.i32, p: ti.i32):
+    """Item 1, and the cell update of item 2 when due."""
+    for b, blk in ti.ndrange(st.B, st.n_blocks):
+        s_sum = 0.0
+        n_safe = 0
+        lo = st.P[b, I.SAFE_MIN]
+        hi = st.P[b, I.SAFE_MAX]
+        sd = st.P[b, I.NOISE_STD]
+        for s in range(blk * st.block, ti.min((blk + 1) * st.block, st.n_sensors)):
+            r = cells.read_sensor(st, b, s, n, p, sd)
+            s_sum += r
+            n_safe += cells.is_safe(r, lo, hi)
+        st.block_acc[b, blk, 0] = s_sum
+        st.block_acc[b, blk, 1] = n_safe
+
+
+@ti.kernel
+def cells_parallel(st: ti.template(), n: ti.i32):
+    for b, r in ti.ndrange(st.B, st.n_robots):
+        if control_due(st, b, n):
+            cells.clear_cells(st, b, r)
+            if ti.static(st.gabriel):
+                cells.gabriel_robot(st, b, r)
+    for b, blk in ti.ndrange(st.B, st.n_blocks):
+        if control_due(st, b, n):
+            n_over = 0
+            for s in range(blk * st.block, ti.min((blk + 1) * st.block, st.n_sensors)):
+                if ti.static(st.gabriel):
+                    n_over += cells.assign_gabriel(st, b, s)
+                else:
+                    cells.assign_exact(st, b, s)
+            st.block_acc[b, blk, 2] = n_over
+    for b, r in ti.ndrange(st.B, st.n_robots):
+        if control_due(st, b, n):
+            cells.finish_centroid(st, b, r)
+        st.cell_sum[b, r] = 0.0
+    for b, s in ti.ndrange(st.B, st.n_sensors):
+        cells.add_reading_to_cells(st, b, s)
+
+
+@ti.kernel
+def record_parallel(st: ti.template(), n: ti.i32, p: ti.i32, row: ti.i32):
+    """Items 3-4: release rates and the row (the sums combined in order)."""
+    for b, i in ti.ndrange(st.B, st.nx):
+        st.row_acc[b, i] = diffusion.row_mass(st.rho, b, p, i)
+    for b in range(st.B):
+        release_on = is_active(st, b, n) and st.IP[b, I.MODE] != 2
+        for r in range(st.n_robots):
+            cells.release_rate(st, b, r, release_on)
+        s_sum = 0.0
+        n_safe = 0.0
+        n_over = 0.0
+        for blk in range(st.n_blocks):
+            s_sum += st.block_acc[b, blk, 0]
+            n_safe += st.block_acc[b, blk, 1]
+            n_over += st.block_acc[b, blk, 2]
+        if control_due(st, b, n):
+            st.overlap[b] = n_over / ti.max(st.n_sensors, 1)
+        m = 0.0
+        for i in range(st.nx):
+            m += st.row_acc[b, i]
+        st.series[b, row, C_T] = n * st.P[b, I.DT]
+        st.series[b, row, C_MASS] = m * st.P[b, I.HX] * st.P[b, I.HY]
+        st.series[b, row, C_SUM] = s_sum
+        st.series[b, row, C_SAFE] = n_safe / ti.max(st.n_sensors, 1)
+        st.series[b, row, C_OVERLAP] = st.overlap[b]
+        st.series[b, row, C_UNAVOIDABLE] = 0.0
+        record_robots(st, b, row, n)
+
+
+@ti.kernel
+def substep_parallel(st: ti.template(), p: ti.i32, t: ti.f64):
+    """One field substep rho[:, p] -> rho[:, 1-p], sources at time t."""
+    for b, i in ti.ndrange(st.B, st.nx):
+        diffusion.diffuse_row(st.rho, st.P, st.IP, b, p, i)
+    for b in range(st.B):
+        add_sources(st, b, 1 - p, t)
+
+
+@ti.kernel
+def robots_parallel(st: ti.template(), n: ti.i32, row: ti.i32):
+    for b, r in ti.ndrange(st.B, st.n_robots):
+        un = robot_step(st, b, r, n)
+        if un:
+            st.series[b, row, C_UNAVOIDABLE] += 1.0
+
+
+@ti.kernel
+def init_cells(st: ti.template()):
+    """Before the first control update the target is where the robot stands."""
+    for b, r in ti.ndrange(st.B, st.n_robots):
+        st.centroid[b, r, 0] = st.pos[b, r, 0]
+        st.centroid[b, r, 1] = st.pos[b, r, 1]
+        st.release[b, r] = 0.0
+        st.cell_count[b, r] = 0
+    for b, s in ti.ndrange(st.B, st.n_sensors):
+        st.label[b, s] = 0
+        st.n_member[b, s] = 0
+        st.cell_members[b, s] = s
+    for b in range(st.B):
+        # until the first control update every sensor is listed under robot
+        # 0 (so it is read) with a count of 0 (so nothing is released)
+        for r in range(st.n_robots + 1):
+            st.cell_start[b, r] = 0 if r == 0 else st.n_sensors

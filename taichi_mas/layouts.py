@@ -1,0 +1,64 @@
+"""Where sensors and robots start: set-up geometry, computed once in NumPy."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+
+def sensor_positions(sc) -> np.ndarray:
+    """(n_sensors, 2) sensor coordinates, spec section 5, row-major in y then x."""
+    se = sc.sensors
+    if se.layout == "none":
+        return np.zeros((0, 2))
+    if se.layout == "list":
+        return np.asarray(se.points, dtype=np.float64).reshape(-1, 2)
+    if se.layout == "mesh":
+        xs = np.linspace(se.x_range[0], se.x_range[1], se.nx)
+        ys = np.linspace(se.y_range[0], se.y_range[1], se.ny)
+    else:  # every stride-th node, boundary included
+        xs = np.arange(0, sc.grid.nx, se.stride) * sc.hx
+        ys = np.arange(0, sc.grid.ny, se.stride) * sc.hy
+    X, Y = np.meshgrid(xs, ys, indexing="xy")
+    return np.stack([X.ravel(), Y.ravel()], axis=1)
+
+
+def robot_positions(sc) -> tuple[tuple[float, float], ...]:
+    r = sc.robots
+    if r.layout == "list":
+        return tuple(tuple(map(float, p)) for p in r.positions)
+    n, Lx, Ly = r.count, sc.grid.Lx, sc.grid.Ly
+    if r.layout == "grid":
+        # a near-square lattice of cell centres; the paper's 4 sit at thirds
+        cols = math.ceil(math.sqrt(n * Lx / Ly))
+        rows = math.ceil(n / cols)
+        pts = [((c + 0.5) * Lx / cols, (q + 0.5) * Ly / rows) for q in range(rows) for c in range(cols)]
+        return tuple(pts[:n])
+    rng = np.random.default_rng(r.seed)
+    xy = rng.uniform([0, 0], [Lx, Ly], size=(n, 2))
+    return tuple(map(tuple, xy.tolist()))
+
+
+def path_position(points, speed: float, t: float) -> tuple[np.ndarray, np.ndarray]:
+    """Position and velocity along a waypoint path at time t (the kernels'
+    ``motion.path_state``, for plotting and set-up; not used when stepping)."""
+    pts = np.asarray(points, dtype=np.float64).reshape(-1, 2)
+    remaining = speed * t
+    for a, e in zip(pts[:-1], pts[1:]):
+        seg = float(np.linalg.norm(e - a))
+        if remaining < seg:
+            d = (e - a) / seg
+            return a + remaining * d, speed * d
+        remaining -= seg
+    return pts[-1].copy(), np.zeros(2)
+
+
+def obstacle_positions(sc, t: float) -> np.ndarray:
+    """(n_obstacles, 2) obstacle centres at time t."""
+    return np.array([path_position(o.waypoints, o.speed, t)[0] for o in sc.obstacles]).reshape(-1, 2)
+
+
+def source_positions(sc, t: float) -> np.ndarray:
+    return np.array([path_position([s.position, *s.waypoints], s.speed, t)[0]
+                     for s in sc.sources]).reshape(-1, 2)

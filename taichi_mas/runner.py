@@ -1,0 +1,140 @@
+"""Run one scenario end to end: simulate, track, write series/summary/snapshots."""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from . import config as cfg
+from . import metrics
+from .layouts import sensor_positions, source_positions
+from .runtime import current, versions
+from .simulation import Simulation
+from .trackers import Snapshots, default_trackers
+
+
+@dataclass
+class Result:
+    scenario: cfg.Scenario
+    rows: np.ndarray  # engine rows of the member, (T/dt + 1, columns)
+    summary: dict
+    snapshots: dict = field(default_factory=dict)
+    out: Path | None = None
+
+
+def summary_of(sim: Simulation, b: int, rows: np.ndarray) -> dict:
+    sc = sim.scenarios[b]
+    rt = current()
+    s = {
+        "name": sc.name,
+        "substeps": sim.shape.substeps,
+        "dt_substep": sc.time.dt / sim.shape.substeps,
+        "steps": sim.n_total,
+        "rows": int(rows.shape[0]),
+        "nodes": sc.grid.nx * sc.grid.ny,
+        "n_sensors": sim.shape.n_sensors,
+        "n_robots": sim.shape.n_robots,
+        "engine": sim.engine,
+        "batch_size": sim.shape.B,
+        "wall_time_s": sim.wall_time_s,
+        "compile_time_s": sim.compile_time_s,
+        "arch": rt.arch,
+        "requested_arch": rt.requested_arch,
+        "device": rt.device,
+        "precision": rt.precision,
+        "versions": versions(),
+    }
+    s.update(metrics.summarize(rows, sc))
+    s["config"] = cfg.to_dict(sc)
+    return s
+
+
+def save_snapshots(path: Path, sim: Simulation, snaps: dict) -> None:
+    sc = sim.scenarios[0]
+    keys = sorted(snaps)
+    if not keys:
+        return
+    st = [snaps[k] for k in keys]
+    np.savez_compressed(
+        path,
+        t=np.array([s["t"] for s in st]),
+        rho=np.stack([s["rho"] for s in st]),
+        pos=np.stack([s["pos"] for s in st]),
+        vel=np.stack([s["vel"] for s in st]),
+        centroid=np.stack([s["centroid"] for s in st]),
+        release=np.stack([s["release"] for s in st]),
+        labels=np.stack([s["labels"] for s in st]),
+        readings=np.stack([s["readings"] for s in st]),
+        obstacles=np.stack([s["obstacles"] for s in st]),
+        sources=np.stack([source_positions(sc, s["t"]) for s in st]),
+        sensors=sensor_positions(sc),
+        hx=sc.hx, hy=sc.hy,
+    )
+
+
+def run_scenario(sc: cfg.Scenario, out: str | Path | None = None, quiet: bool = False,
+                 render: bool | None = None, extra_trackers=(), label: str | None = None) -> Result:
+    """Simulate sc; with `out`, write series.csv, summary.json, snapshots.npz
+    (and the animation when render is on)."""
+    sim = Simulation(sc)
+    trackers = default_trackers(sim, quiet=quiet, label=label or sc.name)
+    snaps = Snapshots(sc.render.snapshots + (0.0,), sc.time.dt)
+    trackers.append(snaps)
+    render = sc.render.enabled if render is None else render
+    frames = None
+    if render and out is not None:
+        from .render.animation import FrameRecorder
+
+        frames = FrameRecorder(sc, Path(out), quiet=quiet)
+        trackers.append(frames)
+    trackers.extend(extra_trackers)
+    t0 = time.perf_counter()
+    sim.run(trackers)
+    total = time.perf_counter() - t0
+    rows = sim.series(0)
+    summary = summary_of(sim, 0, rows)
+    summary["total_time_s"] = total
+    if frames is not None:
+        summary["render"] = frames.report()
+    res = Result(sc, rows, summary, snaps.saved, Path(out) if out else None)
+    if out is not None:
+        out = Path(out)
+        out.mkdir(parents=True, exist_ok=True)
+        metrics.write_series(out / "series.csv", rows, sim.shape.n_robots, sim.shape.gabriel)
+        save_snapshots(out / "snapshots.npz", sim, snaps.saved)
+        metrics.write_json(out / "summary.json", summary)
+    return res
+
+
+def one_screen(summary: dict, out: Path | None = None) -> str:
+    """The summary a person reads after `taichi-mas run`."""
+    s = summary
+    lines = [
+        f"scenario        {s['name']}",
+        f"grid            {s['config']['grid']['nx']} x {s['config']['grid']['ny']} nodes, "
+        f"{s['n_sensors']} sensors, {s['n_robots']} robots",
+        f"time            {s['steps']} steps of {s['config']['time']['dt']} s, {s['substeps']} substep(s) each "
+        f"(dt_s = {s['dt_substep']:.4g} s)",
+        f"arch            {s['arch']} ({s['precision']}), engine {s['engine']}",
+        f"compile         {s['compile_time_s']:.2f} s;  stepping {s['wall_time_s'] * 1e3:.1f} ms",
+        f"sensor sum      peak {s['peak_sensor_sum']:.4g} at t = {s['t_peak']:.3f} s, final "
+        f"{s['final_sensor_sum']:.4g} ({100 * s['final_over_peak']:.1f} % of peak), "
+        f"monotone after peak: {s['monotone_after_peak']}",
+        f"final mass      {s['final_mass']:.6g}",
+        "safe sensors    " + ", ".join(f"t={k}s {100 * v:.1f}%" for k, v in s["safe_fraction_at"].items()),
+    ]
+    d = [x for x in s["min_obstacle_distance"] if x is not None]
+    if d:
+        lines.append("min obstacle d  " + ", ".join(
+            f"r{i + 1} {x:.4f}" for i, x in enumerate(s["min_obstacle_distance"]) if x is not None)
+            + f"; unavoidable-collision steps: {s['unavoidable_collision_steps']}")
+    if "render" in s:
+        r = s["render"]
+        lines.append(f"animation       {r['path']} ({r['frames']} frames, {r['bytes'] / 1e6:.2f} MB, "
+                     f"{r['ms_per_frame']:.1f} ms/frame)")
+    if out is not None:
+        lines.append(f"wrote           {out}/series.csv, summary.json, snapshots.npz")
+    return "\n".join(lines)

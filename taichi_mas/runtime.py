@@ -1,0 +1,117 @@
+"""The one place that starts Taichi (STYLE.md rule 1)."""
+
+from __future__ import annotations
+
+import logging
+import os
+import platform
+import sys
+import warnings
+from dataclasses import dataclass
+
+log = logging.getLogger("taichi_mas")
+
+ARCHES = ("cpu", "gpu", "cuda", "vulkan")
+PRECISIONS = ("f32", "f64")
+
+
+@dataclass(frozen=True)
+class Runtime:
+    """What :func:`init` chose; echoed into every summary.json."""
+
+    arch: str  # the arch Taichi actually runs on
+    requested_arch: str
+    precision: str
+    seed: int
+    device: str
+
+
+_current: Runtime | None = None
+
+
+def current() -> Runtime:
+    if _current is None:
+        raise RuntimeError("taichi_mas.runtime.init() has not been called")
+    return _current
+
+
+def real_dtype():
+    import taichi as ti
+
+    return ti.f64 if current().precision == "f64" else ti.f32
+
+
+def init(arch: str | None = None, precision: str = "f64", seed: int = 0,
+         offline_cache: bool = True, quiet: bool = True) -> Runtime:
+    """Initialise Taichi once per process.
+
+    arch: CLI flag, else ``TI_ARCH``, else ``cpu``. ``gpu`` falls back to the
+    CPU with a warning where no GPU backend starts. Calling again with the same
+    choice is a no-op; with another choice Taichi is reset.
+    """
+    global _current
+    arch = arch or os.environ.get("TI_ARCH") or "cpu"
+    if arch not in ARCHES:
+        raise ValueError(f"--arch {arch!r} is not one of {', '.join(ARCHES)}")
+    if precision not in PRECISIONS:
+        raise ValueError(f"--precision {precision!r} is not one of {', '.join(PRECISIONS)}")
+    if _current and (_current.requested_arch, _current.precision, _current.seed) == (arch, precision, seed):
+        return _current
+
+    import taichi as ti
+
+    if _current is not None:
+        ti.reset()
+    fp = ti.f64 if precision == "f64" else ti.f32
+    kw = dict(default_fp=fp, default_ip=ti.i32, random_seed=seed,
+              offline_cache=offline_cache, log_level=ti.WARN if quiet else ti.INFO)
+    target = {"cpu": ti.cpu, "gpu": ti.gpu, "cuda": ti.cuda, "vulkan": ti.vulkan}[arch]
+    ti.init(arch=target, **kw)
+    actual = _arch_name(ti.lang.impl.current_cfg().arch)
+    if arch != "cpu" and actual in ("x64", "arm64"):
+        msg = f"--arch {arch}: no GPU backend could start here; running on the CPU ({actual})"
+        warnings.warn(msg, RuntimeWarning, stacklevel=2)
+        log.warning(msg)
+    _current = Runtime(arch=actual, requested_arch=arch, precision=precision, seed=seed,
+                       device=_device_name(actual))
+    log.info("taichi initialised: %s", _current)
+    return _current
+
+
+def _arch_name(a) -> str:
+    return str(a).split(".")[-1]
+
+
+def _device_name(arch: str) -> str:
+    if arch in ("x64", "arm64"):
+        cpu = platform.processor() or platform.machine()
+        try:
+            with open("/proc/cpuinfo") as f:
+                for line in f:
+                    if line.startswith("model name"):
+                        cpu = line.split(":", 1)[1].strip()
+                        break
+        except OSError:
+            pass
+        return f"{cpu} ({os.cpu_count()} threads)"
+    if arch == "cuda":
+        try:
+            import subprocess
+
+            out = subprocess.run(["nvidia-smi", "--query-gpu=name", "--format=csv,noheader"],
+                                 capture_output=True, text=True, timeout=10)
+            return out.stdout.strip().splitlines()[0]
+        except Exception:  # nvidia-smi absent: the arch name still says enough
+            return "cuda device"
+    return arch
+
+
+def versions() -> dict:
+    import numpy as np
+    import taichi as ti
+
+    from . import __version__
+
+    return {"taichi_mas": __version__, "taichi": ".".join(map(str, ti.__version__)),
+            "numpy": np.__version__, "python": sys.version.split()[0],
+            "platform": platform.platform()}

@@ -1,0 +1,439 @@
+"""The sequencer: a batch of scenarios advanced through spec section 11.
+
+``Simulation([sc_1, ..., sc_B])`` owns the Taichi fields of one batch (a
+leading axis B on every per-scenario field) and advances all members in the
+same kernel launches. ``run(trackers)`` is the time loop: it advances in
+chunks that end wherever a tracker asked to look, and trackers (progress,
+NaN check, snapshots, frames) do everything else.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from dataclasses import dataclass
+
+import numpy as np
+import taichi as ti
+
+from . import engine
+from . import params as I
+from .config import ConfigError, Scenario
+from .layouts import sensor_positions
+from .runtime import current, real_dtype
+
+SENSOR_BLOCK = 256
+
+
+class SimulationError(RuntimeError):
+    """The run went wrong (NaN, storage bound exceeded); the message says what to change."""
+
+
+@dataclass(frozen=True)
+class Shape:
+    """Everything that fixes the size of the fields: equal across a batch."""
+
+    B: int
+    nx: int
+    ny: int
+    n_sensors: int
+    n_robots: int
+    n_sources: int
+    max_src_wp: int
+    n_obstacles: int
+    max_ob_wp: int
+    substeps: int
+    gabriel: bool
+    max_overlap: int
+    max_neighbours: int
+    chunk_rows: int
+    precision: str
+
+
+# Fields are compiled into kernels, so a new set of fields means new
+# compilation; batches of the same shape reuse one set per process.
+_STATE_CACHE: dict[Shape, "State"] = {}
+
+
+class State:
+    """The fields of one batch, structure of arrays, sizes as attributes."""
+
+    def __init__(self, sh: Shape):
+        real = real_dtype()
+        B = sh.B
+        one = lambda n: max(n, 1)  # noqa: E731  (Taichi fields need non-zero sizes)
+        self.shape = sh
+        self.B, self.nx, self.ny = B, sh.nx, sh.ny
+        self.substeps = sh.substeps
+        self.n_sensors, self.n_robots = sh.n_sensors, sh.n_robots
+        self.n_sources, self.n_obstacles = sh.n_sources, sh.n_obstacles
+        self.gabriel = sh.gabriel
+        self.max_overlap, self.max_neighbours = sh.max_overlap, sh.max_neighbours
+        self.block = SENSOR_BLOCK
+        self.n_blocks = max(1, math.ceil(sh.n_sensors / SENSOR_BLOCK))
+        ns, nr = one(sh.n_sensors), one(sh.n_robots)
+        f64, i32 = ti.f64, ti.i32
+        self.rho = ti.field(real, shape=(B, 2, sh.nx, sh.ny))
+        self.P = ti.field(f64, shape=(B, I.N_P))
+        self.IP = ti.field(i32, shape=(B, I.N_IP))
+        self.src = ti.field(f64, shape=(B, one(sh.n_sources), I.N_S))
+        self.src_wp = ti.field(f64, shape=(B, one(sh.n_sources), one(sh.max_src_wp), 2))
+        self.src_nwp = ti.field(i32, shape=(B, one(sh.n_sources)))
+        self.ob_wp = ti.field(f64, shape=(B, one(sh.n_obstacles), one(sh.max_ob_wp), 2))
+        self.ob_nwp = ti.field(i32, shape=(B, one(sh.n_obstacles)))
+        self.ob_par = ti.field(f64, shape=(B, one(sh.n_obstacles), 2))  # speed, radius
+        self.sensor_q = ti.field(f64, shape=(ns, 2))
+        self.sensor_ij = ti.field(i32, shape=(ns, 2))
+        self.sensor_t = ti.field(f64, shape=(ns, 2))
+        self.reading = ti.field(real, shape=(B, ns))
+        self.label = ti.field(i32, shape=(B, ns))
+        self.pos = ti.field(f64, shape=(B, nr, 2))
+        self.vel = ti.field(f64, shape=(B, nr, 2))
+        self.centroid = ti.field(f64, shape=(B, nr, 2))
+        self.release = ti.field(f64, shape=(B, nr))
+        self.cell_acc = ti.field(f64, shape=(B, nr, 3))
+        self.cell_count = ti.field(i32, shape=(B, nr))
+        self.cell_sum = ti.field(f64, shape=(B, nr))
+        self.cell_start = ti.field(i32, shape=(B, nr + 1))
+        self.cell_fill = ti.field(i32, shape=(B, nr))
+        self.comm_radius = ti.field(f64, shape=(B, nr))
+        mo = sh.max_overlap if sh.gabriel else 1
+        mn = sh.max_neighbours if sh.gabriel else 1
+        self.member = ti.field(i32, shape=(B, ns, mo))
+        self.cell_members = ti.field(i32, shape=(B, ns * mo))
+        self.n_member = ti.field(i32, shape=(B, ns))
+        self.neighbour = ti.field(i32, shape=(B, nr, mn))
+        self.n_neighbour = ti.field(i32, shape=(B, nr))
+        self.poly = ti.field(f64, shape=(B, nr, 2, 4 + mn + 1, 2))
+        self.n_vertex = ti.field(i32, shape=(B, nr))
+        self.poly_side = ti.field(i32, shape=(B, nr))
+        self.cell_radius = ti.field(f64, shape=(B, nr))
+        self.overlap = ti.field(f64, shape=(B,))
+        self.overflow = ti.field(i32, shape=(B,))
+        self.block_acc = ti.field(f64, shape=(B, self.n_blocks, 3))
+        self.row_acc = ti.field(f64, shape=(B, sh.nx))
+        self.series = ti.field(f64, shape=(B, sh.chunk_rows + 1, engine.n_columns(sh.n_robots)))
+
+    @classmethod
+    def get(cls, sh: Shape) -> "State":
+        st = _STATE_CACHE.get(sh)
+        if st is None:
+            st = _STATE_CACHE[sh] = cls(sh)
+        return st
+
+
+def batch_shape(scenarios: list[Scenario], chunk_rows: int) -> Shape:
+    base = scenarios[0]
+    fixed = {
+        "grid.nx/ny": lambda s: (s.grid.nx, s.grid.ny),
+        "time.dt": lambda s: s.time.dt,
+        "time.T": lambda s: s.time.T,
+        "substeps (time.substeps, or k, dt and the grid through the stability bound)": lambda s: s.substeps,
+        "control.period": lambda s: s.control.period,
+        "the sensor layout (sensors.*)": lambda s: sensor_positions(s).tobytes(),
+        "the robot count": lambda s: s.n_robots,
+        "voronoi.model": lambda s: s.voronoi.model,
+    }
+    for key, f in fixed.items():
+        for s in scenarios[1:]:
+            if f(s) != f(base):
+                raise ConfigError(f"members of one batch must share {key}: {base.name!r} and {s.name!r} differ "
+                                  "(a sweep groups such members into separate batches)")
+    return Shape(
+        B=len(scenarios), nx=base.grid.nx, ny=base.grid.ny,
+        n_sensors=len(sensor_positions(base)), n_robots=base.n_robots,
+        n_sources=max(len(s.sources) for s in scenarios),
+        max_src_wp=max([1 + len(x.waypoints) for s in scenarios for x in s.sources] or [1]),
+        n_obstacles=max(len(s.obstacles) for s in scenarios),
+        max_ob_wp=max([len(o.waypoints) for s in scenarios for o in s.obstacles] or [1]),
+        substeps=base.substeps, gabriel=base.voronoi.model == "gabriel",
+        max_overlap=min(base.voronoi.max_overlap, max(base.n_robots, 1)),
+        max_neighbours=min(base.voronoi.max_neighbours, max(base.n_robots - 1, 1)),
+        chunk_rows=chunk_rows, precision=current().precision)
+
+
+def initial_field(sc: Scenario) -> np.ndarray:
+    nx, ny = sc.grid.nx, sc.grid.ny
+    ini = sc.initial
+    if ini.type == "zero":
+        f = np.zeros((nx, ny))
+    elif ini.type == "gaussian":
+        x = np.arange(nx)[:, None] * sc.hx
+        y = np.arange(ny)[None, :] * sc.hy
+        r2 = (x - ini.center[0]) ** 2 + (y - ini.center[1]) ** 2
+        f = ini.amplitude * np.exp(-r2 / (2 * ini.sigma ** 2))
+    else:
+        from pathlib import Path
+
+        path = Path(ini.path)
+        if not path.is_absolute() and sc.source_file and not sc.source_file.startswith("<"):
+            path = Path(sc.source_file).parent / path
+        try:
+            f = np.load(path)
+        except (OSError, ValueError) as e:
+            raise ConfigError(f"{sc.source_file}: initial.path = {ini.path!r}: cannot load ({e})") from None
+        if f.shape != (nx, ny):
+            raise ConfigError(f"{sc.source_file}: initial.path {ini.path!r} has shape {f.shape}; "
+                              f"it must be (grid.nx, grid.ny) = ({nx}, {ny}), index [i, j] = node (i*hx, j*hy)")
+        if not np.all(np.isfinite(f)):
+            raise ConfigError(f"{sc.source_file}: initial.path {ini.path!r} holds NaN or inf values")
+        f = f.astype(np.float64)
+    # the boundary values hold from t = 0 (corner rule as in the stepping)
+    for side, sl in (("x0", (0, slice(None))), ("x1", (-1, slice(None)))):
+        s = getattr(sc.boundary, side)
+        if s.type == "dirichlet":
+            f[sl] = s.C
+    for side, sl in (("y0", (slice(None), 0)), ("y1", (slice(None), -1))):
+        s = getattr(sc.boundary, side)
+        if s.type == "dirichlet":
+            f[sl] = s.C
+    return f
+
+
+def sensor_stencil(sc: Scenario, q: np.ndarray):
+    """Bilinear base node and fractions of each sensor (exact on nodes)."""
+    fx = q[:, 0] / sc.hx
+    fy = q[:, 1] / sc.hy
+    i0 = np.clip(np.floor(fx + 1e-9).astype(np.int64), 0, sc.grid.nx - 2)
+    j0 = np.clip(np.floor(fy + 1e-9).astype(np.int64), 0, sc.grid.ny - 2)
+    tx = np.clip(fx - i0, 0.0, 1.0)
+    ty = np.clip(fy - j0, 0.0, 1.0)
+    # a sensor within round-off of a node reads that node exactly
+    tx[np.abs(tx) < 1e-9] = 0.0
+    ty[np.abs(ty) < 1e-9] = 0.0
+    tx[np.abs(tx - 1) < 1e-9] = 1.0
+    ty[np.abs(ty - 1) < 1e-9] = 1.0
+    return np.stack([i0, j0], 1).astype(np.int32), np.stack([tx, ty], 1)
+
+
+class Simulation:
+    """A batch of B scenarios (B = 1 for a single run)."""
+
+    def __init__(self, scenarios: Scenario | list[Scenario], engine_name: str | None = None,
+                 chunk_steps: int | None = None):
+        if isinstance(scenarios, Scenario):
+            scenarios = [scenarios]
+        self.scenarios = list(scenarios)
+        base = self.scenarios[0]
+        self.n_total = base.n_steps
+        name = engine_name or base.run.engine
+        if name == "auto":
+            name = "fused" if base.grid.nx * base.grid.ny <= 128 * 128 else "parallel"
+        self.engine = name
+        if chunk_steps is None:
+            chunk_steps = base.run.chunk_steps or (min(self.n_total, 2500) if name == "fused"
+                                                     else min(self.n_total, 100))
+        self.chunk_steps = max(1, min(chunk_steps, self.n_total))
+        self.shape = batch_shape(self.scenarios, self.chunk_steps)
+        self.st = State.get(self.shape)
+        self.sensor_positions = sensor_positions(base)
+        self.compile_time_s = 0.0
+        self._compiled = False
+        self.reset()
+
+    # --- set-up -----------------------------------------------------------
+    def reset(self):
+        st, sh, B = self.st, self.shape, self.shape.B
+        P = np.zeros((B, I.N_P))
+        IP = np.zeros((B, I.N_IP), dtype=np.int32)
+        rho = np.zeros((B, 2, sh.nx, sh.ny))
+        src = np.zeros((B, max(sh.n_sources, 1), I.N_S))
+        src[:, :, I.S_TOFF] = I.BIG
+        src_wp = np.zeros((B, max(sh.n_sources, 1), max(sh.max_src_wp, 1), 2))
+        src_nwp = np.ones((B, max(sh.n_sources, 1)), dtype=np.int32)
+        ob_wp = np.zeros((B, max(sh.n_obstacles, 1), max(sh.max_ob_wp, 1), 2))
+        ob_nwp = np.ones((B, max(sh.n_obstacles, 1)), dtype=np.int32)
+        ob_par = np.zeros((B, max(sh.n_obstacles, 1), 2))
+        nr = max(sh.n_robots, 1)
+        pos = np.zeros((B, nr, 2))
+        comm = np.zeros((B, nr))
+        for b, sc in enumerate(self.scenarios):
+            P[b], IP[b] = I.member_tables(sc)
+            rho[b, 0] = initial_field(sc)
+            for k, s in enumerate(sc.sources):
+                src[b, k] = (s.strength, I.PROFILE[s.profile], s.decay, s.t_on, I._finite(s.t_off), s.speed)
+                pts = [s.position, *s.waypoints]
+                src_wp[b, k, :len(pts)] = pts
+                src_nwp[b, k] = len(pts)
+            for k, o in enumerate(sc.obstacles):
+                ob_wp[b, k, :len(o.waypoints)] = o.waypoints
+                ob_nwp[b, k] = len(o.waypoints)
+                ob_par[b, k] = (o.speed, o.radius)
+            # an obstacle slot a shorter member does not use sits far away, at rest
+            for k in range(len(sc.obstacles), sh.n_obstacles):
+                ob_wp[b, k, 0] = (1e6, 1e6)
+            if sh.n_robots:
+                pos[b] = sc.robot_positions
+                R = sc.voronoi.comm_radius
+                comm[b] = [min(r, 1e150) for r in (R * sh.n_robots if len(R) == 1 else R)]
+        st.P.from_numpy(P)
+        st.IP.from_numpy(IP)
+        st.rho.from_numpy(rho.astype(_np_real()))
+        st.src.from_numpy(src)
+        st.src_wp.from_numpy(src_wp)
+        st.src_nwp.from_numpy(src_nwp)
+        st.ob_wp.from_numpy(ob_wp)
+        st.ob_nwp.from_numpy(ob_nwp)
+        st.ob_par.from_numpy(ob_par)
+        q = self.sensor_positions
+        ns = max(len(q), 1)
+        qq = np.zeros((ns, 2))
+        ij = np.zeros((ns, 2), dtype=np.int32)
+        tt = np.zeros((ns, 2))
+        if len(q):
+            qq[:len(q)] = q
+            ij[:len(q)], tt[:len(q)] = sensor_stencil(self.scenarios[0], q)
+        st.sensor_q.from_numpy(qq)
+        st.sensor_ij.from_numpy(ij)
+        st.sensor_t.from_numpy(tt)
+        st.pos.from_numpy(pos)
+        st.vel.fill(0.0)
+        st.comm_radius.from_numpy(comm)
+        st.overlap.fill(0.0)
+        st.overflow.fill(0)
+        st.block_acc.fill(0.0)
+        st.series.fill(0.0)
+        engine.init_cells(st)
+        st.owner = self
+        self.n = 0
+        self.parity = 0
+        self.rows: list[np.ndarray] = []  # chunks of (B, rows, columns)
+        self.finished = False
+        self.wall_time_s = 0.0
+
+    # --- stepping -----------------------------------------------------------
+    def advance(self, n_steps: int, observe_last: bool = False) -> np.ndarray:
+        """Advance every member by n_steps control steps; returns their rows."""
+        if getattr(self.st, "owner", None) is not self:
+            raise SimulationError("another Simulation of the same shape has since taken over these fields; "
+                                  "call reset() to start this one again")
+        if not self._compiled:
+            self._warm_up()
+        n_steps = min(n_steps, self.n_total - self.n)
+        out = []
+        while n_steps > 0 or (observe_last and not out):
+            m = min(n_steps, self.chunk_steps)
+            last = observe_last and m == n_steps
+            t0 = time.perf_counter()
+            if self.engine == "fused":
+                engine.advance_fused(self.st, self.n, m, self.parity, int(last), self.shape.B == 1)
+            else:
+                self._advance_parallel(m, last)
+            rows = self.st.series.to_numpy()[:, :m + int(last)]
+            self.wall_time_s += time.perf_counter() - t0
+            self.n += m
+            self.parity = (self.parity + m * self.shape.substeps) % 2
+            self._check_overflow()
+            out.append(rows)
+            n_steps -= m
+        rows = np.concatenate(out, axis=1) if out else np.zeros((self.shape.B, 0, self.st.series.shape[2]))
+        self.rows.append(rows)
+        return rows
+
+    def _warm_up(self):
+        """Compile the kernels with calls that change no state that a step keeps.
+
+        Step -1 is before any reaction step, so no robot moves or releases;
+        the substep writes only the scratch parity of rho, which the next
+        substep overwrites.
+        """
+        t0 = time.perf_counter()
+        st, p = self.st, self.parity
+        if self.engine == "fused":
+            engine.advance_fused(st, 0, 0, p, 0, self.shape.B == 1)
+        else:
+            engine.read_parallel(st, -1, p)
+            engine.cells_parallel(st, -1)
+            engine.record_parallel(st, -1, p, 0)
+            engine.substep_parallel(st, p, 0.0)
+            engine.robots_parallel(st, -1, 0)
+        ti.sync()
+        self.compile_time_s = time.perf_counter() - t0
+        self._compiled = True
+
+    def _advance_parallel(self, m: int, observe_last: bool):
+        st, s = self.st, self.shape.substeps
+        dt = self.scenarios[0].time.dt
+        dt_s = dt / s
+        for k in range(m + int(observe_last)):
+            n = self.n + k
+            engine.read_parallel(st, n, self.parity_at(k))
+            engine.cells_parallel(st, n)
+            engine.record_parallel(st, n, self.parity_at(k), k)
+            if k == m:
+                break
+            p = self.parity_at(k)
+            for sub in range(s):
+                engine.substep_parallel(st, (p + sub) % 2, n * dt + sub * dt_s)
+            engine.robots_parallel(st, n, k)
+
+    def parity_at(self, k: int) -> int:
+        return (self.parity + k * self.shape.substeps) % 2
+
+    def _check_overflow(self):
+        if not self.shape.gabriel:
+            return
+        flags = self.st.overflow.to_numpy()
+        for b, f in enumerate(flags):
+            if f:
+                sc = self.scenarios[b]
+                what = []
+                if f & 1:
+                    what.append(f"a robot has more than voronoi.max_neighbours = {self.shape.max_neighbours} "
+                                "Gabriel neighbours")
+                if f & 2:
+                    what.append(f"a sensor lies in more than voronoi.max_overlap = {self.shape.max_overlap} cells")
+                raise SimulationError(f"{sc.source_file or sc.name}: {' and '.join(what)} at t = "
+                                      f"{self.n * sc.time.dt:g} s; raise that bound in [voronoi]")
+
+    def run(self, trackers=()) -> "Simulation":
+        """The whole run: T/dt steps and the final row, trackers notified."""
+        trackers = list(trackers)
+        for tr in trackers:
+            tr.initialize(self)
+        stops = sorted({n for tr in trackers for n in tr.stops(self.n_total)} | {self.n_total})
+        t0 = time.perf_counter()
+        for stop in stops:
+            if stop <= self.n:
+                continue
+            self.advance(stop - self.n, observe_last=stop == self.n_total)
+            for tr in trackers:
+                tr.handle(self)
+        self.finished = True
+        self.elapsed_s = time.perf_counter() - t0
+        for tr in trackers:
+            tr.finalize(self)
+        return self
+
+    # --- views (copies to NumPy; never on the hot path) ---------------------
+    def series(self, b: int = 0) -> np.ndarray:
+        """All rows so far of member b, (rows, columns)."""
+        if not self.rows:
+            return np.zeros((0, self.st.series.shape[2]))
+        return np.concatenate([r[b] for r in self.rows], axis=0)
+
+    def field(self, b: int = 0) -> np.ndarray:
+        """rho of member b now, (nx, ny), index [i, j] = node (i*hx, j*hy)."""
+        return self.st.rho.to_numpy()[b, self.parity].astype(np.float64)
+
+    def fields(self) -> np.ndarray:
+        return self.st.rho.to_numpy()[:, self.parity].astype(np.float64)
+
+    def robots(self) -> dict:
+        n = self.shape.n_robots
+        return {"pos": self.st.pos.to_numpy()[:, :n], "vel": self.st.vel.to_numpy()[:, :n],
+                "centroid": self.st.centroid.to_numpy()[:, :n], "release": self.st.release.to_numpy()[:, :n]}
+
+    def readings(self) -> np.ndarray:
+        return self.st.reading.to_numpy()[:, :self.shape.n_sensors].astype(np.float64)
+
+    def labels(self) -> np.ndarray:
+        return self.st.label.to_numpy()[:, :self.shape.n_sensors]
+
+    @property
+    def t(self) -> float:
+        return self.n * self.scenarios[0].time.dt
+
+
+def _np_real():
+    return np.float64 if current().precision == "f64" else np.float32

@@ -1,0 +1,158 @@
+"""Trackers: everything the time loop does besides stepping (STYLE.md rule 6).
+
+A tracker names the steps it wants to look at (``stops``) and is handed the
+simulation there (``handle``); the loop advances in chunks that end at those
+steps, so a tracker never forces a launch per step.
+
+    initialize(sim) -> None      before the first step
+    stops(n_total)  -> iterable  step indices (0 < n <= n_total) to stop at
+    handle(sim)     -> None      at each stop, after the rows were pulled
+    finalize(sim)   -> None      after the final row
+"""
+
+from __future__ import annotations
+
+import math
+import sys
+import time
+
+import numpy as np
+
+from . import engine
+
+
+class Tracker:
+    interval = 0  # steps; 0 = only at the end
+
+    def initialize(self, sim) -> None:
+        pass
+
+    def stops(self, n_total: int):
+        if self.interval <= 0:
+            return ()
+        return range(self.interval, n_total + 1, self.interval)
+
+    def handle(self, sim) -> None:
+        pass
+
+    def finalize(self, sim) -> None:
+        pass
+
+
+class Progress(Tracker):
+    """A one-line progress bar on stderr; silent unless it is a terminal."""
+
+    def __init__(self, n_steps: int, enabled: bool | None = None, stream=None, label: str = "run"):
+        self.stream = stream or sys.stderr
+        if enabled is None:
+            enabled = self.stream.isatty() and not _ci()
+        self.enabled = enabled
+        self.interval = max(1, n_steps // 100)
+        self.label = label
+
+    def initialize(self, sim):
+        self.t0 = time.perf_counter()
+        self.last = 0.0
+
+    def handle(self, sim):
+        if not self.enabled:
+            return
+        now = time.perf_counter()
+        if now - self.last < 0.1 and sim.n < sim.n_total:
+            return
+        self.last = now
+        frac = sim.n / sim.n_total
+        bar = "#" * int(30 * frac)
+        el = now - self.t0
+        eta = el / frac - el if frac > 0 else 0.0
+        self.stream.write(f"\r{self.label} [{bar:<30}] {100 * frac:5.1f}%  t = {sim.t:8.3f} s  "
+                          f"{el:6.1f} s elapsed, {eta:6.1f} s left ")
+        self.stream.flush()
+
+    def finalize(self, sim):
+        if self.enabled:
+            self.stream.write("\n")
+            self.stream.flush()
+
+
+def _ci() -> bool:
+    import os
+
+    return bool(os.environ.get("CI"))
+
+
+class Diverged(RuntimeError):
+    """NaN or inf appeared; the message names the step, the member and the likely fix."""
+
+
+class NaNCheck(Tracker):
+    """Stops the run as soon as a row holds NaN/inf (d_obs is NaN by design)."""
+
+    def __init__(self, interval: int = 50):
+        self.interval = interval
+
+    def handle(self, sim):
+        rows = sim.rows[-1]
+        n_r = sim.shape.n_robots
+        cols = [engine.C_MASS, engine.C_SUM] + [engine.N_BASE + engine.N_PER_ROBOT * r + k
+                                               for r in range(n_r) for k in range(engine.R_DOBS)]
+        bad = ~np.isfinite(rows[:, :, cols])
+        if bad.any():
+            b, k, _ = np.argwhere(bad)[0]
+            t = rows[b, k, engine.C_T]
+            sc = sim.scenarios[b]
+            raise Diverged(
+                f"{sc.source_file or sc.name}: NaN/inf appeared at t = {t:g} s (member {b}). "
+                f"The explicit scheme ran with {sim.shape.substeps} substep(s) of dt/s = "
+                f"{sc.time.dt / sim.shape.substeps:g} s; a Robin coefficient C2 > 0 makes the field grow "
+                "without bound, and a huge source or K_c can overflow: check boundary.*.C2, sources.*.strength, "
+                "control.K_c, or set time.substeps = 0 (automatic).")
+
+    def finalize(self, sim):
+        self.handle(sim)
+
+
+class Snapshots(Tracker):
+    """Keeps the full state at given times (for figures and frames)."""
+
+    def __init__(self, times, dt: float):
+        self.steps = sorted({int(round(t / dt)) for t in times})
+        self.saved: dict[int, dict] = {}
+
+    def stops(self, n_total):
+        return [n for n in self.steps if 0 < n <= n_total]
+
+    def initialize(self, sim):
+        if 0 in self.steps:
+            self.saved[0] = capture(sim)
+
+    def handle(self, sim):
+        if sim.n in self.steps and sim.n not in self.saved:
+            self.saved[sim.n] = capture(sim)
+
+
+def capture(sim, b: int = 0) -> dict:
+    """The state of member b now, as NumPy arrays (a copy; never on the hot path)."""
+    rob = sim.robots()
+    from .layouts import obstacle_positions
+
+    sc = sim.scenarios[b]
+    return {
+        "t": sim.t,
+        "rho": sim.field(b),
+        "pos": rob["pos"][b].copy(),
+        "vel": rob["vel"][b].copy(),
+        "centroid": rob["centroid"][b].copy(),
+        "release": rob["release"][b].copy(),
+        "labels": sim.labels()[b].copy(),
+        "readings": sim.readings()[b].copy(),
+        "obstacles": obstacle_positions(sc, sim.t),
+    }
+
+
+def default_trackers(sim, quiet: bool = False, label: str = "run"):
+    return [Progress(sim.n_total, enabled=False if quiet else None, label=label),
+            NaNCheck(interval=max(1, min(sim.n_total, 500)))]
+
+
+__all__ = ["Tracker", "Progress", "NaNCheck", "Diverged", "Snapshots", "capture", "default_trackers", "math"]

@@ -241,7 +241,7 @@ def load(path: str | Path, overrides: typing.Sequence[str] = ()) -> Scenario:
 def from_dict(data: dict, overrides: typing.Sequence[str] = (), source: str = "<dict>") -> Scenario:
     data = _deepcopy(data)
     for item in overrides:
-        apply_override(data, item, source)
+        apply_override(data, item, f"{source} --set {item}")
     sc = _build(Scenario, data, "", source)
     sc = replace(sc, source_file=source)
     validate(sc)

@@ -16,7 +16,7 @@ from dataclasses import dataclass
 import numpy as np
 import taichi as ti
 
-from . import engine
+from . import binning, engine, stencil
 from . import params as I
 from .config import ConfigError, Scenario
 from .layouts import sensor_positions
@@ -358,13 +358,11 @@ class Simulation:
         for k in range(m + int(observe_last)):
             n = self.n + k
             engine.read_parallel(st, n, self.parity_at(k))
-            engine.cells_parallel(st, n)
+            binning.update_cells(st, n)
             engine.record_parallel(st, n, self.parity_at(k), k)
             if k == m:
                 break
-            p = self.parity_at(k)
-            for sub in range(s):
-                engine.substep_parallel(st, (p + sub) % 2, n * dt + sub * dt_s)
+            stencil.advance_field(st, self.parity_at(k), n * dt, s, dt_s)
             engine.robots_parallel(st, n, k)
 
     def parity_at(self, k: int) -> int:

@@ -221,9 +221,12 @@ class Simulation:
             name = "fused" if base.grid.nx * base.grid.ny <= 128 * 128 else "parallel"
         self.engine = name
         if chunk_steps is None:
-            chunk_steps = base.run.chunk_steps or (min(self.n_total, 2500) if name == "fused"
-                                                     else min(self.n_total, 100))
-        self.chunk_steps = max(1, min(chunk_steps, self.n_total))
+            # rows kept on the device between two copies to NumPy: a whole
+            # paper run per launch for small cases, within ~32 MB of rows;
+            # independent of T so that runs of any length share compiled kernels
+            budget = max(1, 4_000_000 // (len(self.scenarios) * engine.n_columns(base.n_robots)))
+            chunk_steps = base.run.chunk_steps or min(2500 if name == "fused" else 100, budget)
+        self.chunk_steps = max(1, chunk_steps)
         self.shape = batch_shape(self.scenarios, self.chunk_steps)
         self.st = State.get(self.shape)
         self.sensor_positions = sensor_positions(base)

@@ -41,6 +41,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--config", default=str(PAPER_CONFIG))
     p.add_argument("--out", default="renders/paper_icma05")
     p.add_argument("--no-render", action="store_true", help="skip the animation and figures")
+    p.add_argument("--calibrate", action="store_true",
+                   help="only find K_c by bisection so that final/peak of the sum of readings is 34 %% (spec 7)")
     _common(p)
 
     p = sub.add_parser("plot", help="redraw the figures of a run (or of `paper`) folder without rerunning")
@@ -109,6 +111,14 @@ def _dispatch(args) -> int:
 
         sc = cfg.load(args.config, args.overrides)
         runtime.init(args.arch, args.precision, seed=sc.run.seed)
+        if args.calibrate:
+            from .paper import calibrate
+
+            K, trail = calibrate(sc)
+            for k, r in trail:
+                print(f"K_c = {k:.6f}  final/peak = {100 * r:.3f} %")
+            print(f"calibrated K_c = {K}  (set control.K_c in {args.config})")
+            return 0
         reproduce(sc, Path(args.out), quiet=args.quiet, render=not args.no_render)
         return 0
     if args.cmd == "plot":

@@ -325,7 +325,7 @@ def _unknown(source: str, dotted: str, name: str, valid: list[str]) -> str:
 
 def _build(cls, data, prefix: str, source: str):
     if not isinstance(data, dict):
-        raise ConfigError(f"{source}: {prefix or 'the config'} must be a table, got {type(data).__name__}")
+        raise ConfigError(f"{source}: {prefix.rstrip('.') or 'the config'} must be a table, got {type(data).__name__}")
     hints = typing.get_type_hints(cls)
     names = [f.name for f in fields(cls) if f.name not in TOP_LEVEL_NOT_KEYS]
     for k in data:

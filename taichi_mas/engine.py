@@ -309,6 +309,14 @@ def robots_parallel(st: ti.template(), n: ti.i32, row: ti.i32):
 
 
 @ti.kernel
+def copy_rows(st: ti.template(), out: ti.types.ndarray(), m: ti.i32):
+    """The first m rows of st.series into a NumPy array (B, m, columns)."""
+    for b, k in ti.ndrange(st.B, m):
+        for c in range(st.series.shape[2]):
+            out[b, k, c] = st.series[b, k, c]
+
+
+@ti.kernel
 def init_cells(st: ti.template()):
     """Before the first control update the target is where the robot stands."""
     for b, r in ti.ndrange(st.B, st.n_robots):

@@ -69,11 +69,13 @@ def summarize(rows: np.ndarray, sc) -> dict:
     out["K_c"] = sc.control.K_c
     if sc.voronoi.model == "gabriel":
         out["max_overlap_fraction"] = float(rows[:, engine.C_OVERLAP].max())
-    # the time the safe share first reaches 90 % (None if never)
-    hit = np.nonzero(safe >= 0.9)[0]
-    later = hit[hit > 0] if len(hit) else hit
-    out["t_safe_90"] = float(t[later[0]]) if len(later) and safe[0] < 0.9 else (
-        0.0 if safe[0] >= 0.9 else None)
+    # recovery: the first time after the safe share's lowest point at which
+    # 90 % of the sensors are safe again (None if never)
+    k_low = int(np.argmin(safe))
+    hit = np.nonzero(safe[k_low:] >= 0.9)[0]
+    out["t_safe_90"] = float(t[k_low + hit[0]]) if len(hit) else None
+    out["min_safe_fraction"] = float(safe[k_low])
+    out["t_min_safe"] = float(t[k_low])
     return out
 
 

@@ -322,7 +322,8 @@ class Simulation:
                 engine.advance_fused(self.st, self.n, m, self.parity, int(last), self.shape.B == 1)
             else:
                 self._advance_parallel(m, last)
-            rows = self.st.series.to_numpy()[:, :m + int(last)]
+            rows = np.empty((self.shape.B, m + int(last), self.st.series.shape[2]))
+            engine.copy_rows(self.st, rows, m + int(last))
             self.wall_time_s += time.perf_counter() - t0
             self.n += m
             self.parity = (self.parity + m * self.shape.substeps) % 2
@@ -350,6 +351,7 @@ class Simulation:
             engine.record_parallel(st, -1, p, 0)
             engine.substep_parallel(st, p, 0.0)
             engine.robots_parallel(st, -1, 0)
+        engine.copy_rows(st, np.empty((self.shape.B, 1, st.series.shape[2])), 0)
         ti.sync()
         self.compile_time_s = time.perf_counter() - t0
         self._compiled = True

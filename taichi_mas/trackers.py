@@ -50,6 +50,10 @@ class Progress(Tracker):
         self.interval = max(1, n_steps // 100)
         self.label = label
 
+    def stops(self, n_total):
+        # a silent bar must not cut the run into chunks
+        return super().stops(n_total) if self.enabled else ()
+
     def initialize(self, sim):
         self.t0 = time.perf_counter()
         self.last = 0.0

@@ -1,0 +1,97 @@
+"""Bad input gets a message naming the key and the fix; good input loads."""
+
+import math
+import subprocess
+import sys
+
+import pytest
+
+from taichi_mas import config
+from taichi_mas.config import ConfigError
+
+PAPER = "configs/paper_icma05.toml"
+
+
+def test_paper_config_loads_with_the_papers_values():
+    sc = config.load(PAPER)
+    assert (sc.grid.nx, sc.grid.ny, sc.hx) == (31, 31, 1 / 30)
+    assert sc.n_steps == 2500 and sc.substeps == 1 and sc.period_steps == 50 and sc.react_step == 100
+    assert sc.sources[0].strength == pytest.approx(20 / 900)
+    assert sc.robot_positions == ((0.33, 0.33), (0.33, 0.66), (0.66, 0.33), (0.66, 0.66))
+
+
+def test_field_only_config_is_valid(tmp_path):
+    p = tmp_path / "f.toml"
+    p.write_text("[grid]\nnx = 41\nny = 21\n[sensors]\nlayout = 'none'\n")
+    sc = config.load(p)
+    assert sc.n_robots == 0 and sc.grid.nx == 41
+
+
+@pytest.mark.parametrize("text,needle", [
+    ("[grid]\nnxx = 3\n", "unknown key 'grid.nxx'; did you mean 'grid.nx'?"),
+    ("[gird]\nnx = 3\n", "unknown key 'gird'; did you mean 'grid'?"),
+    ("[grid]\nnx = 'many'\n", "grid.nx must be an integer"),
+    ("[grid]\nnx = 2\n", "grid.nx = 2 must be >= 3"),
+    ("[time]\ndt = -1.0\n", "time.dt = -1.0 must be > 0"),
+    ("[time]\nT = 1.0\ndt = 0.3\n", "not a whole number of time.dt"),
+    ("[control]\nmode = 'cvtt'\n", "did you mean 'cvt'?"),
+    ("[control]\nperiod = 0.003\n", "whole multiple of time.dt"),
+    ("[robots]\npositions = [[0.5, 1.5]]\n", "robots.positions[0] (robot 1) = (0.5, 1.5) lies outside the domain"),
+    ("[[sources]]\nposition = [2.0, 0.5]\n", "sources.0.position = (2.0, 0.5) lies outside the domain"),
+    ("[[sources]]\nstrenght = 1.0\n", "did you mean 'sources.0.strength'?"),
+    ("[boundary.x0]\ntype = 'neumann'\n", "boundary.x0.type = 'neumann' is not one of 'dirichlet', 'robin'"),
+    ("[time]\nsubsteps = 1\n[grid]\nnx = 301\nny = 301\n", "time.substeps = 1 is unstable"),
+    ("[[obstacles]]\nspeed = 0.3\n", "obstacles.0.waypoints needs at least one point"),
+    ("[initial]\ntype = 'file'\n", "initial.type = 'file' needs initial.path"),
+    ("[voronoi]\ncomm_radius = [1.0, 2.0]\n[robots]\npositions = [[0.1, 0.1], [0.2, 0.2], [0.3, 0.3]]\n",
+     "voronoi.comm_radius has 2 values; give one, or one per robot (3)"),
+    ("grid = 3\n", "grid must be a table"),
+    ("[grid\n", "not valid TOML"),
+])
+def test_bad_config_messages(tmp_path, text, needle):
+    p = tmp_path / "bad.toml"
+    p.write_text(text)
+    with pytest.raises(ConfigError) as e:
+        config.load(p)
+    assert needle in str(e.value)
+    assert str(p) in str(e.value)  # the file is named
+
+
+def test_unstable_substeps_message_gives_the_bound(tmp_path):
+    p = tmp_path / "u.toml"
+    p.write_text("[time]\nsubsteps = 1\n[grid]\nnx = 301\nny = 301\n")
+    with pytest.raises(ConfigError) as e:
+        config.load(p)
+    # k dt_s (2/h^2) = 0.01 * 0.002 * 2 * 300^2 = 3.6 > 1/2; the automatic
+    # choice is the smallest s with 3.6/s <= 0.45, i.e. 8
+    assert "= 3.6 > 1/2" in str(e.value) and "the automatic 8" in str(e.value)
+
+
+def test_overrides_are_typed_and_checked():
+    sc = config.load(PAPER, ["grid.nx=61", "grid.ny=61", "control.mode=uniform", "sources.0.strength=0.5",
+                             "robots.t_react=inf"])
+    assert sc.grid.nx == 61 and sc.control.mode == "uniform" and sc.sources[0].strength == 0.5
+    assert math.isinf(sc.robots.t_react)
+    with pytest.raises(ConfigError, match="did you mean 'control.K_c'"):
+        config.load(PAPER, ["control.Kc=1"])
+    with pytest.raises(ConfigError, match="expected dotted.key=value"):
+        config.load(PAPER, ["control.K_c"])
+    with pytest.raises(ConfigError, match="there is no entry 3 in sources"):
+        config.load(PAPER, ["sources.3.strength=1"])
+
+
+def test_substeps_chosen_by_the_spec_bound():
+    # spec 2: smallest s with k (dt/s) (1/hx^2 + 1/hy^2) <= 0.45
+    sc = config.load(PAPER, ["grid.nx=121", "grid.ny=61"])
+    lam = 0.01 * 0.002 * (120 ** 2 + 60 ** 2)
+    assert sc.substeps == math.ceil(lam / 0.45)
+    assert 0.01 * 0.002 / sc.substeps * (120 ** 2 + 60 ** 2) <= 0.45
+
+
+def test_cli_check_and_errors(tmp_path):
+    exe = [sys.executable, "-m", "taichi_mas.cli"]
+    ok = subprocess.run(exe + ["check", PAPER], capture_output=True, text=True)
+    assert ok.returncode == 0 and "ok" in ok.stdout and "1 substep(s)" in ok.stdout
+    bad = subprocess.run(exe + ["check", PAPER, "--set", "robots.k_pp=1"], capture_output=True, text=True)
+    assert bad.returncode == 2
+    assert "did you mean 'robots.k_p'" in bad.stderr and "Traceback" not in bad.stderr

@@ -334,6 +334,29 @@ class Simulation:
         self.rows.append(rows)
         return rows
 
+    def observe(self) -> np.ndarray:
+        """Items 1-4 of spec 11 at the current step without advancing:
+        readings, the cell update when one is due, release rates, and the
+        row (returned, (B, columns); not added to the series)."""
+        if not self._compiled:
+            self._warm_up()
+        st = self.st
+        if self.engine == "fused":
+            engine.advance_fused(st, self.n, 0, self.parity, 1, self.shape.B == 1)
+        else:
+            engine.read_parallel(st, self.n, self.parity)
+            binning.update_cells(st, self.n)
+            engine.record_parallel(st, self.n, self.parity, 0)
+        rows = np.empty((self.shape.B, 1, st.series.shape[2]))
+        engine.copy_rows(st, rows, 1)
+        return rows[:, 0]
+
+    def set_robot_positions(self, pos: np.ndarray) -> None:
+        """Place the robots, (B, n_robots, 2), e.g. for a pure Lloyd iteration."""
+        full = self.st.pos.to_numpy()
+        full[:, :self.shape.n_robots] = pos
+        self.st.pos.from_numpy(full)
+
     def _warm_up(self):
         """Compile the kernels with calls that change no state that a step keeps.
 

@@ -1,0 +1,65 @@
+"""The paper scenario end to end: the claims table and regression values.
+
+Regression values are this implementation's own (`taichi-mas paper`, f64,
+cpu, 2026-12-12); what they must match in the paper is checked by the claims
+table. Tolerances: the safe fractions are counts of 841 sensors, exact unless
+a reading sits within round-off of a threshold, so they get half a sensor
+(0.5/841); the sums and distances get 1e-6 relative, far above the 1e-14
+differences that FMA contraction or reduction order can cause across CPUs.
+"""
+
+import pytest
+
+from taichi_mas import config
+from taichi_mas.paper import reproduce
+
+
+@pytest.fixture(scope="module")
+def paper(tmp_path_factory):
+    sc = config.load("configs/paper_icma05.toml")
+    return reproduce(sc, tmp_path_factory.mktemp("paper"), quiet=True, render=False)
+
+
+def test_every_claim_of_sec_v_holds(paper):
+    failed = [(r["figure"], r["claim"], r["ours"]) for r in paper["table"] if not r["holds"]]
+    assert not failed
+
+
+def test_report_files(paper, tmp_path_factory):
+    out = paper["runs"]["cvt"].out.parent
+    text = (out / "report.md").read_text()
+    assert "| Fig. 8 |" in text and "K_c = 0.085835" in text
+    for mode in ("cvt", "uniform", "uncontrolled", "cvt_no_obstacle"):
+        assert (out / mode / "series.csv").exists() and (out / mode / "summary.json").exists()
+
+
+SAFE = 0.5 / 841
+REGRESSION = {
+    "cvt": {"final_over_peak": 0.3400069460891051, "t_peak": 1.288,
+            "min_obstacle_distance": [0.3180668827715772, 0.24830644519694528, 0.06885234937256235,
+                                      0.05072620837875178],
+            "safe_fraction_at": {"1": 0.8442330558858501, "2": 0.7966706302021402, "3": 0.8585017835909631,
+                                 "4": 0.9429250891795481, "5": 0.9797859690844232},
+            "t_safe_90": 3.418},
+    "uniform": {"final_over_peak": 0.43311045546822907, "t_peak": 1.522,
+                "safe_fraction_at": {"1": 0.8382877526753864, "2": 0.7705112960760998, "3": 0.7586206896551724,
+                                     "4": 0.769322235434007, "5": 0.7728894173602853}},
+    "uncontrolled": {"final_over_peak": 1.0, "t_peak": 5.0,
+                     "safe_fraction_at": {"1": 0.8216409036860879, "2": 0.6979785969084422,
+                                          "3": 0.638525564803805, "4": 0.605231866825208, "5": 0.5778834720570749}},
+}
+
+
+@pytest.mark.parametrize("mode", list(REGRESSION))
+def test_regression_values(paper, mode):
+    s = paper["runs"][mode].summary
+    want = REGRESSION[mode]
+    assert s["final_over_peak"] == pytest.approx(want["final_over_peak"], rel=1e-6)
+    assert s["t_peak"] == pytest.approx(want["t_peak"], abs=1e-9)
+    assert s["monotone_after_peak"]
+    for k, v in want["safe_fraction_at"].items():
+        assert s["safe_fraction_at"][k] == pytest.approx(v, abs=SAFE)
+    if "min_obstacle_distance" in want:
+        assert s["min_obstacle_distance"] == pytest.approx(want["min_obstacle_distance"], rel=1e-6)
+        assert s["unavoidable_collision_steps"] == 0
+        assert s["t_safe_90"] == pytest.approx(want["t_safe_90"], abs=1e-9)

@@ -70,7 +70,7 @@ def read_sensor(st: ti.template(), b, s, n, p, noise_sd):
             + tx * ty * ti.cast(st.rho[b, p, i0 + 1, j0 + 1], ti.f64)
     if noise_sd > 0.0:
         r += noise_sd * gaussian(st.IP[b, I.NOISE_SEED], n, s)
-    st.reading[b, s] = r
+    st.reading[b, s] = ti.cast(r, st.reading.dtype)
     return ti.cast(st.reading[b, s], ti.f64)
 
 
@@ -202,7 +202,7 @@ def gabriel_robot(st: ti.template(), b, i):
                 out += 1
         nv = out
         src = dst
-    r2 = 0.0
+    r2 = ti.f64(0.0)
     for v in range(nv):
         r2 = ti.max(r2, (vec2(st.poly[b, i, src, v, 0], st.poly[b, i, src, v, 1]) - pi).norm_sqr())
     st.cell_radius[b, i] = ti.sqrt(r2)
@@ -282,7 +282,7 @@ def add_reading_to_cells(st: ti.template(), b, s):
 
 @ti.func
 def release_rate(st: ti.template(), b, r, active):
-    u = 0.0
+    u = ti.f64(0.0)
     cnt = st.cell_count[b, r]
     if active and cnt > 0:
         u = ti.max(0.0, st.P[b, I.K_C] * st.cell_sum[b, r] / cnt)

@@ -31,7 +31,7 @@ def is_dirichlet(IP: ti.template(), b, side):
 def fixed_value(P: ti.template(), IP: ti.template(), b, i, j, nx, ny):
     """(is the node Dirichlet, its value), with the spec's corner rule."""
     fixed = False
-    val = 0.0
+    val = ti.f64(0.0)
     if (j == 0 and is_dirichlet(IP, b, Y0)) or (j == ny - 1 and is_dirichlet(IP, b, Y1)):
         fixed = True
         side = Y0 if j == 0 else Y1
@@ -137,7 +137,7 @@ def row_mass(rho: ti.template(), b, p, i) -> ti.f64:
     """sum_j w_ij rho_ij over row i, in f64 (hx*hy applied by the caller)."""
     nx = ti.static(rho.shape[2])
     ny = ti.static(rho.shape[3])
-    s = 0.0
+    s = ti.f64(0.0)
     for j in range(1, ny - 1):
         s += ti.cast(rho[b, p, i, j], ti.f64)
     s += 0.5 * (ti.cast(rho[b, p, i, 0], ti.f64) + ti.cast(rho[b, p, i, ny - 1], ti.f64))
@@ -153,5 +153,5 @@ def source_rate(S: ti.template(), b, k, t):
     if S[b, k, I.S_PROFILE] == 1.0:
         a *= ti.exp(-S[b, k, I.S_DECAY] * t)
     if t < S[b, k, I.S_TON] or t >= S[b, k, I.S_TOFF]:
-        a = 0.0
+        a = ti.f64(0.0)
     return a

@@ -54,9 +54,9 @@ def control_due(st: ti.template(), b, n):
 
 @ti.func
 def nearest_obstacle_distance(st: ti.template(), b, r, t):
-    d = NAN
+    d = ti.f64(NAN)
     if ti.static(st.n_obstacles > 0):
-        d = 1e300
+        d = ti.f64(1e300)
         p = cells.robot_p(st, b, r)
         for o in range(st.n_obstacles):
             po, _ = motion.path_state(st.ob_wp, st.ob_nwp, st.ob_par[b, o, 0], b, o, t)
@@ -80,7 +80,7 @@ def record_robots(st: ti.template(), b, row, n):
 
 @ti.func
 def field_mass(st: ti.template(), b, p):
-    m = 0.0
+    m = ti.f64(0.0)
     for i in range(st.nx):
         m += diffusion.row_mass(st.rho, b, p, i)
     return m * st.P[b, I.HX] * st.P[b, I.HY]
@@ -133,7 +133,7 @@ def robot_step(st: ti.template(), b, r, n):
 @ti.func
 def observe_member(st: ti.template(), b, n, p, row):
     """Spec 11 items 1-4 for member b at step n (serial)."""
-    s_sum = 0.0
+    s_sum = ti.f64(0.0)
     n_safe = 0
     lo = st.P[b, I.SAFE_MIN]
     hi = st.P[b, I.SAFE_MAX]
@@ -166,10 +166,10 @@ def observe_member(st: ti.template(), b, n, p, row):
         # each cell's readings summed in cell order; when no cell update was
         # due this step, the exact cells read their sensors in the same pass
         for r in range(st.n_robots):
-            acc = 0.0
+            acc = ti.f64(0.0)
             for e in range(st.cell_start[b, r], st.cell_start[b, r + 1]):
                 s = st.cell_members[b, e]
-                val = 0.0
+                val = ti.f64(0.0)
                 if due:
                     val = ti.cast(st.reading[b, s], ti.f64)
                 else:
@@ -224,7 +224,7 @@ def advance_fused(st: ti.template(), n0: ti.i32, n_steps: ti.i32, p0: ti.i32, ob
 def read_parallel(st: ti.template(), n: ti.i32, p: ti.i32):
     """Item 1, and the cell update of item 2 when due."""
     for b, blk in ti.ndrange(st.B, st.n_blocks):
-        s_sum = 0.0
+        s_sum = ti.f64(0.0)
         n_safe = 0
         lo = st.P[b, I.SAFE_MIN]
         hi = st.P[b, I.SAFE_MAX]
@@ -270,16 +270,16 @@ def record_parallel(st: ti.template(), n: ti.i32, p: ti.i32, row: ti.i32):
         release_on = is_active(st, b, n) and st.IP[b, I.MODE] != 2
         for r in range(st.n_robots):
             cells.release_rate(st, b, r, release_on)
-        s_sum = 0.0
-        n_safe = 0.0
-        n_over = 0.0
+        s_sum = ti.f64(0.0)
+        n_safe = ti.f64(0.0)
+        n_over = ti.f64(0.0)
         for blk in range(st.n_blocks):
             s_sum += st.block_acc[b, blk, 0]
             n_safe += st.block_acc[b, blk, 1]
             n_over += st.block_acc[b, blk, 2]
         if control_due(st, b, n):
             st.overlap[b] = n_over / ti.max(st.n_sensors, 1)
-        m = 0.0
+        m = ti.f64(0.0)
         for i in range(st.nx):
             m += st.row_acc[b, i]
         st.series[b, row, C_T] = n * st.P[b, I.DT]

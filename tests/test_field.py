@@ -210,3 +210,15 @@ def test_fused_and_parallel_drivers_agree():
     b = Simulation(sc, engine_name="parallel").run()
     assert np.max(np.abs(a.field() - b.field())) < 1e-15
     assert np.max(np.abs(a.series() - b.series())) < 1e-14
+
+
+def test_f32_field_sums_in_f64(f32):
+    # A constant f32 field c32 = fl32(1/3): the trapezoid mass must be
+    # c32 * Lx * Ly to f64 round-off (961 terms: ~1e-13), which an f32
+    # accumulator (error ~1e-7 relative) cannot reach.
+    sc = scenario(initial={"type": "gaussian", "amplitude": 1 / 3, "sigma": 1e9})
+    sim = Simulation(sc)
+    sim.advance(1)
+    c32 = float(np.float32(1 / 3))
+    m = sim.series()[0, 1]
+    assert abs(m - c32) / c32 < 1e-13

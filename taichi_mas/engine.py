@@ -316,6 +316,45 @@ def copy_rows(st: ti.template(), out: ti.types.ndarray(), m: ti.i32):
             out[b, k, c] = st.series[b, k, c]
 
 
+@ti.func
+def _load(f: ti.template(), a: ti.template()):
+    for I in ti.grouped(f):
+        f[I] = a[I]
+
+
+@ti.kernel
+def upload(st: ti.template(), P: ti.types.ndarray(), IP: ti.types.ndarray(), rho: ti.types.ndarray(),
+           src: ti.types.ndarray(), src_wp: ti.types.ndarray(), src_nwp: ti.types.ndarray(),
+           ob_wp: ti.types.ndarray(), ob_nwp: ti.types.ndarray(), ob_par: ti.types.ndarray(),
+           sensor_q: ti.types.ndarray(), sensor_ij: ti.types.ndarray(), sensor_t: ti.types.ndarray(),
+           pos: ti.types.ndarray(), comm: ti.types.ndarray()):
+    """The whole set-up in one launch (one compiled kernel instead of one
+    from_numpy per field, which dominated a warm start)."""
+    _load(st.P, P)
+    _load(st.IP, IP)
+    _load(st.rho, rho)
+    _load(st.src, src)
+    _load(st.src_wp, src_wp)
+    _load(st.src_nwp, src_nwp)
+    _load(st.ob_wp, ob_wp)
+    _load(st.ob_nwp, ob_nwp)
+    _load(st.ob_par, ob_par)
+    _load(st.sensor_q, sensor_q)
+    _load(st.sensor_ij, sensor_ij)
+    _load(st.sensor_t, sensor_t)
+    _load(st.pos, pos)
+    _load(st.comm_radius, comm)
+    for I in ti.grouped(st.vel):
+        st.vel[I] = 0.0
+    for b in range(st.B):
+        st.overlap[b] = 0.0
+        st.overflow[b] = 0
+    for I in ti.grouped(st.block_acc):
+        st.block_acc[I] = 0.0
+    for I in ti.grouped(st.series):
+        st.series[I] = 0.0
+
+
 @ti.kernel
 def init_cells(st: ti.template()):
     """Before the first control update the target is where the robot stands."""

@@ -269,15 +269,6 @@ class Simulation:
                 pos[b] = sc.robot_positions
                 R = sc.voronoi.comm_radius
                 comm[b] = [min(r, 1e150) for r in (R * sh.n_robots if len(R) == 1 else R)]
-        st.P.from_numpy(P)
-        st.IP.from_numpy(IP)
-        st.rho.from_numpy(rho.astype(_np_real()))
-        st.src.from_numpy(src)
-        st.src_wp.from_numpy(src_wp)
-        st.src_nwp.from_numpy(src_nwp)
-        st.ob_wp.from_numpy(ob_wp)
-        st.ob_nwp.from_numpy(ob_nwp)
-        st.ob_par.from_numpy(ob_par)
         q = self.sensor_positions
         ns = max(len(q), 1)
         qq = np.zeros((ns, 2))
@@ -286,16 +277,8 @@ class Simulation:
         if len(q):
             qq[:len(q)] = q
             ij[:len(q)], tt[:len(q)] = sensor_stencil(self.scenarios[0], q)
-        st.sensor_q.from_numpy(qq)
-        st.sensor_ij.from_numpy(ij)
-        st.sensor_t.from_numpy(tt)
-        st.pos.from_numpy(pos)
-        st.vel.fill(0.0)
-        st.comm_radius.from_numpy(comm)
-        st.overlap.fill(0.0)
-        st.overflow.fill(0)
-        st.block_acc.fill(0.0)
-        st.series.fill(0.0)
+        engine.upload(st, P, IP, rho.astype(_np_real()), src, src_wp, src_nwp, ob_wp, ob_nwp, ob_par,
+                      qq, ij, tt, pos, comm)
         engine.init_cells(st)
         st.owner = self
         self.n = 0

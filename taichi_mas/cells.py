@@ -60,10 +60,10 @@ def read_sensor(st: ti.template(), b, s, n, p, noise_sd):
     """reading[b, s] at step n from rho[b, p]; returns it as f64."""
     i0 = st.sensor_ij[s, 0]
     j0 = st.sensor_ij[s, 1]
-    tx = st.sensor_t[s, 0]
-    ty = st.sensor_t[s, 1]
     r = ti.cast(st.rho[b, p, i0, j0], ti.f64)
-    if tx != 0.0 or ty != 0.0:  # sensors on nodes (the paper's) read one value
+    if ti.static(not st.sensors_on_nodes):  # the paper's sensors sit on nodes: one load
+        tx = st.sensor_t[s, 0]
+        ty = st.sensor_t[s, 1]
         r = (1.0 - tx) * (1.0 - ty) * r \
             + tx * (1.0 - ty) * ti.cast(st.rho[b, p, i0 + 1, j0], ti.f64) \
             + (1.0 - tx) * ty * ti.cast(st.rho[b, p, i0, j0 + 1], ti.f64) \
@@ -71,7 +71,10 @@ def read_sensor(st: ti.template(), b, s, n, p, noise_sd):
     if noise_sd > 0.0:
         r += noise_sd * gaussian(st.IP[b, I.NOISE_SEED], n, s)
     st.reading[b, s] = ti.cast(r, st.reading.dtype)
-    return ti.cast(st.reading[b, s], ti.f64)
+    out = r
+    if ti.static(st.reading.dtype != ti.f64):
+        out = ti.cast(st.reading[b, s], ti.f64)  # what was stored: the f32 reading
+    return out
 
 
 @ti.func

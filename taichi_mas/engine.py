@@ -90,15 +90,24 @@ def field_mass(st: ti.template(), b, p):
 def add_sources(st: ti.template(), b, q, t):
     """Disturbances at time t (start of the substep) and the actuators."""
     dt_s = st.P[b, I.DT_S]
-    for k in range(st.n_sources):
-        a = diffusion.source_rate(st.src, b, k, t)
+    # one loop over sources then actuators, so the splat is compiled once
+    for k in range(st.n_sources + st.n_robots):
+        a = ti.f64(0.0)
+        x = ti.f64(0.0)
+        y = ti.f64(0.0)
+        if k < st.n_sources:
+            a = diffusion.source_rate(st.src, b, k, t)
+            if a != 0.0:
+                pos, _ = motion.path_state(st.src_wp, st.src_nwp, st.src[b, k, I.S_SPEED], b, k, t)
+                x = pos[0]
+                y = pos[1]
+        else:
+            r = k - st.n_sources
+            a = -st.release[b, r]
+            x = st.pos[b, r, 0]
+            y = st.pos[b, r, 1]
         if a != 0.0:
-            pos, _ = motion.path_state(st.src_wp, st.src_nwp, st.src[b, k, I.S_SPEED], b, k, t)
-            diffusion.splat(st.rho, st.P, st.IP, b, q, pos[0], pos[1], a * dt_s)
-    for r in range(st.n_robots):
-        u = st.release[b, r]
-        if u != 0.0:
-            diffusion.splat(st.rho, st.P, st.IP, b, q, st.pos[b, r, 0], st.pos[b, r, 1], -u * dt_s)
+            diffusion.splat(st.rho, st.P, st.IP, b, q, x, y, a * dt_s)
 
 
 @ti.func

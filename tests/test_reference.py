@@ -1,0 +1,31 @@
+"""End to end against an independent NumPy implementation (taichi_mas.reference).
+
+The reference is written from the spec with array slicing and Python loops;
+no kernel code is shared with the engine except the set-up geometry. Over a
+whole paper run the two agree to accumulated round-off: the reductions sum in
+different orders and FMA contraction differs, so 1e-9 relative on the sum of
+readings and 1e-9 on positions (the dynamics are smooth, nothing amplifies
+1e-16 differences over 2,500 steps by more than ~1e5).
+"""
+
+import numpy as np
+import pytest
+
+from taichi_mas import config, engine, reference
+from taichi_mas.simulation import Simulation
+
+
+@pytest.mark.parametrize("mode", ["cvt", "uniform"])
+def test_paper_run_matches_numpy_reference(mode):
+    sc = config.load("configs/paper_icma05.toml", [f"control.mode={mode}"])
+    ref = reference.run(sc)
+    rows = Simulation(sc).run().series()
+    np.testing.assert_allclose(rows[:, engine.C_SUM], ref["sensor_sum"], rtol=1e-9, atol=1e-12)
+    np.testing.assert_allclose(rows[:, engine.C_MASS], ref["mass"], rtol=1e-9, atol=1e-14)
+    # counts of safe sensors are equal; the fraction differs by fast-math division (1 ulp)
+    np.testing.assert_array_equal(np.rint(rows[:, engine.C_SAFE] * 841), np.rint(ref["safe_fraction"] * 841))
+    for r in range(sc.n_robots):
+        base = engine.N_BASE + engine.N_PER_ROBOT * r
+        np.testing.assert_allclose(rows[:, base + engine.R_X], ref["pos"][:, r, 0], atol=1e-9)
+        np.testing.assert_allclose(rows[:, base + engine.R_Y], ref["pos"][:, r, 1], atol=1e-9)
+        np.testing.assert_allclose(rows[:, base + engine.R_U], ref["release"][:, r], rtol=1e-9, atol=1e-14)

@@ -68,8 +68,9 @@ def read_sensor(st: ti.template(), b, s, n, p, noise_sd):
             + tx * (1.0 - ty) * ti.cast(st.rho[b, p, i0 + 1, j0], ti.f64) \
             + (1.0 - tx) * ty * ti.cast(st.rho[b, p, i0, j0 + 1], ti.f64) \
             + tx * ty * ti.cast(st.rho[b, p, i0 + 1, j0 + 1], ti.f64)
-    if noise_sd > 0.0:
-        r += noise_sd * gaussian(st.IP[b, I.NOISE_SEED], n, s)
+    if ti.static(st.noisy):  # compiled only where some member has noise
+        if noise_sd > 0.0:
+            r += noise_sd * gaussian(st.IP[b, I.NOISE_SEED], n, s)
     st.reading[b, s] = ti.cast(r, st.reading.dtype)
     out = r
     if ti.static(st.reading.dtype != ti.f64):

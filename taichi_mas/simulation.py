@@ -49,6 +49,7 @@ class Shape:
     chunk_rows: int
     precision: str
     sensors_on_nodes: bool  # every sensor on a grid node: readings need no interpolation
+    noisy: bool  # some member has sensor noise
 
 
 # Fields are compiled into kernels, so a new set of fields means new
@@ -70,6 +71,7 @@ class State:
         self.n_sources, self.n_obstacles = sh.n_sources, sh.n_obstacles
         self.gabriel = sh.gabriel
         self.sensors_on_nodes = sh.sensors_on_nodes
+        self.noisy = sh.noisy
         self.max_overlap, self.max_neighbours = sh.max_overlap, sh.max_neighbours
         self.block = SENSOR_BLOCK
         self.n_blocks = max(1, math.ceil(sh.n_sensors / SENSOR_BLOCK))
@@ -152,7 +154,8 @@ def batch_shape(scenarios: list[Scenario], chunk_rows: int) -> Shape:
         max_overlap=min(base.voronoi.max_overlap, max(base.n_robots, 1)),
         max_neighbours=min(base.voronoi.max_neighbours, max(base.n_robots - 1, 1)),
         chunk_rows=chunk_rows, precision=current().precision,
-        sensors_on_nodes=bool(np.all(sensor_stencil(base, sensor_positions(base))[1] == 0.0)))
+        sensors_on_nodes=bool(np.all(sensor_stencil(base, sensor_positions(base))[1] == 0.0)),
+        noisy=any(s.sensors.noise_std > 0 for s in scenarios))
 
 
 def initial_field(sc: Scenario) -> np.ndarray:

@@ -273,3 +273,22 @@ def test_domain_clamp_zeroes_wall_velocity():
     hit = np.nonzero(x == 1.0)[0]
     assert x.max() == 1.0 and len(hit) > 0
     assert np.all(vx[hit] <= 0.0)
+
+
+def test_sensor_noise_is_seeded_gaussian():
+    # readings = bilinear rho + N(0, sd^2), fixed by (seed, step, sensor):
+    # over 841 sensors the sample std is within 4 standard errors
+    # (sd / sqrt(2 * 841) each) of sd, the mean within 4 sd / sqrt(841) of 0
+    sd = 1e-3
+    base = ["time.T=0.01", "sources.0.strength=0", f"sensors.noise_std={sd}"]
+    a = Simulation(config.load("configs/paper_icma05.toml", base + ["sensors.noise_seed=1"]))
+    a.observe()
+    r1 = a.readings()[0]  # the field is 0: the reading is the noise
+    assert abs(r1.std() - sd) < 4 * sd / math.sqrt(2 * 841)
+    assert abs(r1.mean()) < 4 * sd / math.sqrt(841)
+    b = Simulation(config.load("configs/paper_icma05.toml", base + ["sensors.noise_seed=1"]))
+    b.observe()
+    assert np.array_equal(b.readings()[0], r1)
+    c = Simulation(config.load("configs/paper_icma05.toml", base + ["sensors.noise_seed=2"]))
+    c.observe()
+    assert not np.any(c.readings()[0] == r1)

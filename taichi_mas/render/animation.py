@@ -1,0 +1,334 @@
+"""The animation: a tracker that captures frames during a run and writes a GIF (or MP4).
+
+Every ``render.stride`` steps (and at t = T) :class:`FrameRecorder` resamples
+member 0's field onto the view with a kernel, straight from the Taichi field,
+and computes the header numbers from the state at that instant: the sum of
+the readings and the safe share, by bilinear sampling of the current field at
+the sensors (a kernel over the simulation's sensor stencil).
+
+The colour range is fixed for the run (so frames are comparable):
+``render.vmax`` when it is > 0, else max |rho| over all frames, rounded up to
+a readable number (:func:`colormap.choose_norm`). To know that maximum, the
+views (at most ``max_view`` nodes a side, f32) are kept until the run ends
+and drawn then; should they outgrow ``BUFFER_BYTES``, the range is fixed from
+the frames kept so far and every later frame is drawn at once. One palette
+serves the whole GIF: a median cut of a few sample frames plus every overlay
+colour, so colours do not flicker between frames, and Pillow stores each frame
+as the pixels that changed (the rest transparent).
+"""
+
+import time
+from pathlib import Path
+
+import numpy as np
+import taichi as ti
+
+from .. import engine
+from ..config import ConfigError
+from ..layouts import obstacle_positions, source_positions
+from ..trackers import Tracker
+from . import colormap as cm
+from . import raster
+from . import text as tx
+
+BUFFER_BYTES = 256 * 2 ** 20  # views kept before the colour range must be fixed
+PALETTE_SAMPLES = 6  # frames the palette is built from
+TRAIL_POINTS_PER_FRAME = 8  # trail samples between two frames (smooth curves, bounded memory)
+
+
+@ti.kernel
+def sensor_stats(rho: ti.template(), b: ti.i32, p: ti.i32, ij: ti.template(), tt: ti.template(), n: ti.i32,
+                 lo: ti.f64, hi: ti.f64, out: ti.template()):
+    """out[0] = sum of the readings, out[1] = how many lie in [lo, hi].
+
+    Reading = rho[b, p] bilinear at each sensor's stencil (base node ij, fractions tt),
+    in f64 and in sensor order (serial), so the sum is the same on every run.
+    """
+    out[0] = 0.0
+    out[1] = 0.0
+    ti.loop_config(serialize=True)
+    for s in range(n):
+        i0, j0 = ij[s, 0], ij[s, 1]
+        tx_, ty_ = tt[s, 0], tt[s, 1]
+        r = ti.cast(rho[b, p, i0, j0], ti.f64)
+        if tx_ != 0.0 or ty_ != 0.0:
+            r = ((1.0 - tx_) * (1.0 - ty_) * r + tx_ * (1.0 - ty_) * ti.cast(rho[b, p, i0 + 1, j0], ti.f64)
+                 + (1.0 - tx_) * ty_ * ti.cast(rho[b, p, i0, j0 + 1], ti.f64)
+                 + tx_ * ty_ * ti.cast(rho[b, p, i0 + 1, j0 + 1], ti.f64))
+        out[0] += r
+        if lo <= r <= hi:
+            out[1] += 1.0
+
+
+def check_format(sc) -> None:
+    """mp4 needs imageio-ffmpeg; say so before the run rather than after it."""
+    if sc.render.format == "mp4":
+        try:
+            import imageio_ffmpeg  # noqa: F401
+        except ImportError:
+            raise ConfigError(f"{sc.source_file or sc.name}: render.format = 'mp4' needs imageio-ffmpeg, which "
+                              "is not installed: pip install 'taichi-mas[mp4]', or set render.format = 'gif'") from None
+
+
+def unique_rows(a: np.ndarray) -> np.ndarray:
+    """Distinct rows in their first order (Pillow's palette remap needs distinct colours)."""
+    _, first = np.unique(a, axis=0, return_index=True)
+    return a[np.sort(first)]
+
+
+def build_palette(images, n_colours: int, reserved) -> np.ndarray:
+    """(k, 3) uint8, k <= n_colours - 1: the reserved colours, then a median cut of the images.
+
+    One index stays free, for Pillow to mark unchanged pixels transparent.
+    """
+    from PIL import Image
+
+    res = unique_rows(np.asarray(reserved, dtype=np.uint8).reshape(-1, 3))[:n_colours - 2]
+    free = n_colours - 1 - len(res)
+    mosaic = np.concatenate([np.asarray(im)[::2, ::2] for im in images], axis=0)
+    q = Image.fromarray(np.ascontiguousarray(mosaic)).quantize(colors=free, method=Image.Quantize.MEDIANCUT)
+    cut = np.asarray(q.getpalette()[:3 * free], dtype=np.uint8).reshape(-1, 3)
+    used = np.unique(np.asarray(q))
+    cut = cut[used[used < len(cut)]]
+    return unique_rows(np.concatenate([res, cut], axis=0))[:n_colours - 1]
+
+
+def palette_image(pal: np.ndarray):
+    from PIL import Image
+
+    im = Image.new("P", (1, 1))
+    flat = np.zeros((256, 3), dtype=np.uint8)
+    flat[:len(pal)] = pal
+    # unused entries repeat the first colour, so nearest-colour mapping never picks them
+    flat[len(pal):] = pal[0]
+    im.putpalette(flat.ravel().tolist())
+    return im
+
+
+def reserved_colours(n_robots: int, n_colours: int) -> np.ndarray:
+    """Colours the renderer makes whatever the field, most important first: the overlays and
+    text, greys (backdrop, text edges), evenly spaced colour-table entries (top view, colour
+    bar) and the same at four darker shades (the lit 3D surface is table colour x shade);
+    together at most 80 % of the palette, the rest is left to the median cut.
+
+    A median cut of a few sample frames alone misses what those frames lack (the
+    blue half of the table early in a run) and maps it to far colours.
+    """
+    cols = [cm.robot_colour(r) for r in range(min(n_robots, len(cm.ROBOT_COLOURS)))]
+    cols += list(cm.INK.values()) + [tx.TEXT, tx.MUTED, tuple(255 * v for v in raster.BG)]
+    cols = np.vstack([np.asarray(cols, dtype=np.float64), np.linspace(40, 250, 8)[:, None].repeat(3, 1)])
+    budget = int(0.8 * (n_colours - 1)) - len(cols)
+    table = cm.diverging(cm.N_LUT)
+    parts = [cols]
+    if budget >= 8:
+        flat = table[np.unique(np.linspace(0, cm.N_LUT - 1, max(3, int(0.3 * budget))).round().astype(int))]
+        k = max(2, int(0.7 * budget / 4))
+        rows = table[np.unique(np.linspace(0, cm.N_LUT - 1, k).round().astype(int))]
+        parts += [flat] + [rows * f for f in (0.85, 0.7, 0.55, 0.4)]
+    return np.clip(np.rint(np.vstack(parts)), 0, 255).astype(np.uint8)
+
+
+class FrameRecorder(Tracker):
+    """Captures member 0 every ``render.stride`` steps and at the end; writes ``<name>.gif`` (or .mp4)."""
+
+    def __init__(self, sc, out_dir: Path, quiet: bool = False):
+        check_format(sc)
+        rd = sc.render
+        self.sc = sc
+        self.out_dir = Path(out_dir)
+        self.quiet = quiet
+        self.interval = rd.stride
+        self.path = self.out_dir / f"{sc.name}.{rd.format}"
+        self.nvx, self.nvy = raster.view_size(sc.grid.nx, sc.grid.ny, rd.max_view)
+        self.trail_every = max(1, rd.stride // TRAIL_POINTS_PER_FRAME)
+        self.norm: cm.Norm | None = None
+        self.scene: raster.Scene | None = None
+        self.pending: list = []  # (frame, trail counts, view) before the range is fixed
+        self.encoded: list = []  # palette indices per frame (gif)
+        self.max_abs = 0.0
+        self.numbers: list[tuple] = []  # (t, sum of readings, safe share) of each frame, as printed
+        self.n_frames = 0
+        self.t_capture = self.t_draw = self.t_encode = 0.0
+        self.first_draw_s = 0.0
+        self.bytes = 0
+        self.fixed_early = False
+        self._done: set[int] = set()
+        self._writer = None
+        self._palette = None
+
+    # --- the Tracker protocol ------------------------------------------------------------
+    def initialize(self, sim) -> None:
+        self.rnd = raster.get_renderer(self.sc.render.width, self.sc.render.height, self.nvx, self.nvy)
+        self.stats = ti.field(ti.f64, shape=(2,))
+        self.n_robots = sim.shape.n_robots
+        # every trail step is two segments (line and halo); sensors, obstacles, robots are discs
+        n_trail = sim.n_total // self.trail_every + 2
+        self.rnd.reserve(discs=sim.shape.n_sensors + 2 * len(self.sc.obstacles) + self.n_robots + 16,
+                         segs=2 * self.n_robots * n_trail + 2 * len(self.sc.sources)
+                         + sum(len(o.waypoints) for o in self.sc.obstacles) + 16)
+        self.trail = np.zeros((self.n_robots, 64, 2))
+        self.trail_n = 0
+        self._chunks = 0
+        self._row = 0
+        self._capture(sim)
+
+    def handle(self, sim) -> None:
+        # handle runs at every tracker's stops; frames are at multiples of the stride and at T
+        if sim.n % self.interval == 0 or sim.n == sim.n_total:
+            self._capture(sim)
+
+    def finalize(self, sim) -> None:
+        if self.norm is None:
+            self._fix_range()
+        t0 = time.perf_counter()
+        self.out_dir.mkdir(parents=True, exist_ok=True)
+        if self.sc.render.format == "gif":
+            import imageio.v3 as iio
+
+            iio.imwrite(self.path, np.stack(self.encoded), plugin="pillow", mode="L", is_batch=True,
+                        palette=self._palette.ravel().tobytes(), loop=0,
+                        duration=int(round(1000 / self.sc.render.fps)), optimize=True)
+            self.encoded = []
+        else:
+            self._writer.close()
+        self.t_encode += time.perf_counter() - t0
+        self.bytes = self.path.stat().st_size
+
+    def report(self) -> dict:
+        total = self.t_capture + self.t_draw + self.t_encode
+        return {
+            "path": str(self.path),
+            "frames": self.n_frames,
+            "bytes": self.bytes,
+            "ms_per_frame": 1000 * total / max(self.n_frames, 1),
+            "render_time_s": total,
+            "capture_time_s": self.t_capture,
+            "draw_time_s": self.t_draw,
+            "encode_time_s": self.t_encode,
+            "first_draw_s": self.first_draw_s,
+            "vmax": self.norm.vmax if self.norm else None,
+            "linthresh": self.norm.linthresh if self.norm else None,
+            "range_fixed_early": self.fixed_early,
+        }
+
+    # --- capture -----------------------------------------------------------------------------
+    def _capture(self, sim) -> None:
+        if sim.n in self._done:
+            return
+        self._done.add(sim.n)
+        t0 = time.perf_counter()
+        self._update_trails(sim)
+        st = sim.st
+        self.rnd.resample(st.rho, 0, sim.parity)
+        n_s = sim.shape.n_sensors
+        ssum = safe = None
+        if n_s:
+            se = self.sc.sensors
+            sensor_stats(st.rho, 0, sim.parity, st.sensor_ij, st.sensor_t, n_s, se.safe_min, se.safe_max,
+                         self.stats)
+            s_sum, n_safe = self.stats.to_numpy()
+            ssum, safe = float(s_sum), float(n_safe) / n_s
+        t = sim.t
+        self.numbers.append((t, ssum, safe))
+        frame = raster.Frame(t=t, pos=st.pos.to_numpy()[0, :self.n_robots].copy(),
+                             obstacles=obstacle_positions(self.sc, t), sources=source_positions(self.sc, t),
+                             sensor_sum=ssum, safe_fraction=safe)
+        if self.norm is None:
+            self.max_abs = max(self.max_abs, self.rnd.view_max_abs())
+            self.pending.append((frame, self.trail_n, self.rnd.view.to_numpy()))
+            self.t_capture += time.perf_counter() - t0
+            kept = sum(v.nbytes for _, _, v in self.pending)
+            if kept > BUFFER_BYTES:
+                self.fixed_early = True
+                self._fix_range()
+        else:
+            self.t_capture += time.perf_counter() - t0
+            self._emit(frame, self.trail_n)
+
+    def _update_trails(self, sim) -> None:
+        """Robot positions of the rows added since the last frame, every trail_every-th step."""
+        if not self.n_robots:
+            self._chunks = len(sim.rows)
+            return
+        cols = np.array([[engine.N_BASE + engine.N_PER_ROBOT * r + engine.R_X,
+                          engine.N_BASE + engine.N_PER_ROBOT * r + engine.R_Y] for r in range(self.n_robots)])
+        for rows in sim.rows[self._chunks:]:
+            rows = rows[0]
+            k = np.arange(self._row, self._row + len(rows))
+            keep = rows[k % self.trail_every == 0]
+            self._row += len(rows)
+            if not len(keep):
+                continue
+            xy = keep[:, cols].transpose(1, 0, 2)  # (n_robots, m, 2)
+            need = self.trail_n + xy.shape[1]
+            if need > self.trail.shape[1]:
+                grown = np.zeros((self.n_robots, max(need, 2 * self.trail.shape[1]), 2))
+                grown[:, :self.trail_n] = self.trail[:, :self.trail_n]
+                self.trail = grown
+            self.trail[:, self.trail_n:need] = xy
+            self.trail_n = need
+        self._chunks = len(sim.rows)
+
+    # --- drawing ------------------------------------------------------------------------------
+    def _fix_range(self) -> None:
+        """The colour range from the frames kept so far; then draw them all."""
+        self.norm = cm.choose_norm(self.sc, self.max_abs)
+        self.scene = raster.Scene.from_scenario(self.sc, self.norm)
+        if self.fixed_early and not self.quiet:
+            import sys
+
+            print(f"render: colour range fixed at +-{self.norm.vmax:g} from the first {len(self.pending)} frames "
+                  f"(they outgrew {BUFFER_BYTES >> 20} MB); set render.vmax to choose it", file=sys.stderr)
+        pending, self.pending = self.pending, []
+        if not pending:
+            return
+        drawn = {}
+        if self.sc.render.format == "gif":
+            picks = sorted(set(np.linspace(0, len(pending) - 1, min(PALETTE_SAMPLES, len(pending))).round()
+                               .astype(int).tolist()))
+            for k in picks:
+                drawn[k] = self._draw(*pending[k])
+            n_colours = self.sc.render.palette_colors
+            self._palette = build_palette(list(drawn.values()), n_colours, reserved_colours(self.n_robots, n_colours))
+            self._palette_im = palette_image(self._palette)
+        else:
+            import imageio.v2 as iio2
+
+            self.out_dir.mkdir(parents=True, exist_ok=True)
+            self._writer = iio2.get_writer(self.path, fps=self.sc.render.fps, codec="libx264", quality=8)
+        for k, (frame, n_trail, view) in enumerate(pending):
+            im = drawn.pop(k, None)
+            if im is None:
+                im = self._draw(frame, n_trail, view)
+            self._encode(im)
+
+    def _emit(self, frame, n_trail) -> None:
+        self._encode(self._draw(frame, n_trail, None))
+
+    def _draw(self, frame, n_trail, view):
+        t0 = time.perf_counter()
+        if view is not None:
+            self.rnd.view.from_numpy(view)
+        frame.trails = [self.trail[r, :n_trail] for r in range(self.n_robots)]
+        im = self.rnd.draw_image(self.scene, frame)
+        dt = time.perf_counter() - t0
+        if self.n_frames == 0 and not self.first_draw_s:
+            self.first_draw_s = dt  # includes compiling the kernels
+        self.t_draw += dt
+        return im
+
+    def _encode(self, im) -> None:
+        from PIL import Image
+
+        t0 = time.perf_counter()
+        if self.sc.render.format == "gif":
+            q = np.array(im.quantize(palette=self._palette_im, dither=Image.Dither.NONE))
+            q[q >= len(self._palette)] = 0  # the padding entries repeat colour 0
+            self.encoded.append(q)
+        else:
+            self._writer.append_data(np.asarray(im))
+        self.n_frames += 1
+        self.t_encode += time.perf_counter() - t0
+
+
+__all__ = ["FrameRecorder", "sensor_stats", "build_palette", "check_format", "BUFFER_BYTES"]

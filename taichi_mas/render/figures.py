@@ -1,0 +1,408 @@
+"""The paper's figures as PNG, redrawn from the files a run writes.
+
+``plot_dir(DIR)`` reads only files, so figures can be redrawn without
+rerunning (``taichi-mas plot DIR``):
+
+- a single run (``taichi-mas run``): DIR/series.csv, summary.json (with the
+  config), snapshots.npz; the figures that apply to it go into DIR;
+- the paper (``taichi-mas paper``): DIR/cvt, DIR/uniform, DIR/uncontrolled,
+  each a single run; Figs. 1-10 of the paper go into DIR.
+
+Figs. 2-5 are frames of the animation's renderer (:func:`raster.render_frame`)
+drawn from the saved snapshots; the others are matplotlib (Agg canvas, no
+display needed).
+"""
+
+from __future__ import annotations
+
+import json
+import math
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from .. import config as cfg
+from ..metrics import read_series
+from . import colormap as cm
+
+PAPER_MODES = ("cvt", "uniform", "uncontrolled")
+FRAME_FIGURES = ((2, 1.0), (3, 1.3), (4, 1.8), (5, 3.9))  # paper Figs. 2-5
+VORONOI_TIMES = (0.6, 1.8, 3.0, 4.2)  # paper Fig. 9
+MODE_STYLE = {"cvt": ("CVT (moving robots)", "#c0392b", "-"),
+              "uniform": ("uniform (robots stay)", "#2471a3", "--"),
+              "uncontrolled": ("uncontrolled (no release)", "#555555", ":")}
+DPI = 110
+
+
+@dataclass
+class RunFiles:
+    """What one run folder holds."""
+
+    dir: Path
+    series: dict
+    summary: dict
+    sc: cfg.Scenario
+    snaps: dict | None
+
+    @property
+    def n_robots(self) -> int:
+        return self.sc.n_robots
+
+    def snapshot(self, t: float) -> dict | None:
+        """The saved state nearest to t, if one lies within half a step; trails from the series."""
+        if self.snaps is None:
+            return None
+        ts = self.snaps["t"]
+        k = int(np.argmin(np.abs(ts - t)))
+        if abs(ts[k] - t) > 0.5 * self.sc.time.dt + 1e-12:
+            return None
+        data = {key: self.snaps[key][k] for key in ("t", "rho", "pos", "obstacles", "sources", "readings",
+                                                     "labels", "centroid") if key in self.snaps}
+        data["sensors"] = self.snaps["sensors"]
+        data["trails"] = self.trails(ts[k])
+        return data
+
+    def trails(self, t: float) -> list[np.ndarray]:
+        s = self.series
+        keep = s["t"] <= t + 1e-12
+        return [np.column_stack([s[f"x_{i}"][keep], s[f"y_{i}"][keep]]) for i in range(1, self.n_robots + 1)]
+
+
+def scenario_from_summary(summary: dict, where: Path) -> cfg.Scenario:
+    """The run's config as saved in summary.json (config.to_dict writes inf as 'inf')."""
+    if "config" not in summary:
+        raise ValueError(f"{where}: summary.json has no 'config'; it was not written by taichi-mas run")
+
+    def back(x):
+        if isinstance(x, dict):
+            return {k: back(v) for k, v in x.items()}
+        if isinstance(x, list):
+            return [back(v) for v in x]
+        if x in ("inf", "+inf"):
+            return math.inf
+        return x
+
+    data = back(summary["config"])
+    data.pop("source_file", None)
+    return cfg.from_dict(data, source=str(where))
+
+
+def load_run(d: Path) -> RunFiles:
+    d = Path(d)
+    for name in ("series.csv", "summary.json"):
+        if not (d / name).exists():
+            raise FileNotFoundError(f"{d}: no {name}; run `taichi-mas run CONFIG --out {d}` first")
+    summary = json.loads((d / "summary.json").read_text())
+    sc = scenario_from_summary(summary, d / "summary.json")
+    snaps = None
+    if (d / "snapshots.npz").exists():
+        with np.load(d / "snapshots.npz") as z:
+            snaps = {k: z[k] for k in z.files}
+    return RunFiles(d, read_series(d / "series.csv"), summary, sc, snaps)
+
+
+def plot_dir(d: Path) -> list[Path]:
+    """Draw every figure that applies to the run (or paper) folder d; returns the files written."""
+    d = Path(d)
+    if all((d / m / "series.csv").exists() for m in PAPER_MODES):
+        runs = {m: load_run(d / m) for m in PAPER_MODES}
+        main = runs["cvt"]
+    elif (d / "series.csv").exists():
+        main = load_run(d)
+        runs = {main.sc.control.mode: main}
+    else:
+        raise FileNotFoundError(f"{d} holds neither a run (series.csv) nor the paper's {', '.join(PAPER_MODES)} "
+                                f"folders; run `taichi-mas run CONFIG --out {d}` or `taichi-mas paper --out {d}`")
+    out: list[Path] = []
+    for path in (fig_layout(main, d / "fig01_layout.png"),
+                 *fig_frames(main, d),
+                 fig_obstacle_distance(main, d / "fig06_obstacle_distance.png"),
+                 fig_trajectories(main, d / "fig07_trajectories.png"),
+                 fig_sensor_sum(runs, d / "fig08_sensor_sum.png"),
+                 fig_voronoi(main, d / "fig09_voronoi.png"),
+                 fig_safe(runs, d / "fig10_safe.png")):
+        if path is not None:
+            out.append(path)
+    return out
+
+
+# --- helpers ------------------------------------------------------------------------------
+
+def _figure(w_in: float, h_in: float):
+    from matplotlib.backends.backend_agg import FigureCanvasAgg
+    from matplotlib.figure import Figure
+
+    fig = Figure(figsize=(w_in, h_in), dpi=DPI)
+    FigureCanvasAgg(fig)
+    return fig
+
+
+def _save(fig, path: Path) -> Path:
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(path, dpi=DPI)
+    return path
+
+
+def _rc(r: int):
+    return cm.robot_colour(r) / 255.0
+
+
+def _domain(ax, sc) -> None:
+    ax.set_xlim(0, sc.grid.Lx)
+    ax.set_ylim(0, sc.grid.Ly)
+    ax.set_aspect("equal")
+    ax.set_xlabel("x")
+    ax.set_ylabel("y")
+
+
+def _robots(ax, pos, size=11, numbers=True, zorder=6) -> None:
+    for r, p in enumerate(np.asarray(pos).reshape(-1, 2)):
+        ax.plot(p[0], p[1], "o", ms=size, mfc=_rc(r), mec="k", mew=1.0, zorder=zorder)
+        if numbers and len(pos) <= 16:
+            ax.text(p[0], p[1], str(r + 1), ha="center", va="center", fontsize=0.62 * size, zorder=zorder + 1)
+
+
+def _obstacle_paths(ax, sc, label=True) -> None:
+    for k, o in enumerate(sc.obstacles):
+        w = np.asarray(o.waypoints).reshape(-1, 2)
+        if len(w) > 1:
+            ax.plot(w[:, 0], w[:, 1], "--", color="0.45", lw=1.0, zorder=2,
+                    label="obstacle path" if label and k == 0 else None)
+            ax.annotate("", xy=w[-1], xytext=w[-2], zorder=2,
+                        arrowprops=dict(arrowstyle="->", color="0.45", lw=1.0))
+
+
+def _sources(ax, pts, label=True) -> None:
+    pts = np.asarray(pts).reshape(-1, 2)
+    if len(pts):
+        ax.plot(pts[:, 0], pts[:, 1], "X", ms=11, mfc="#e74c3c", mec="k", zorder=5,
+                label="pollution source" if label else None)
+
+
+def _norm_of(run: RunFiles) -> cm.Norm:
+    """The animation's colour range when the run made one, else the snapshots' (same rule)."""
+    rd = run.summary.get("render") or {}
+    if rd.get("vmax"):
+        return cm.Norm(float(rd["vmax"]), float(rd.get("linthresh") or 0.0))
+    m = float(np.abs(run.snaps["rho"]).max()) if run.snaps is not None else 0.0
+    return cm.choose_norm(run.sc, m)
+
+
+# --- the figures ----------------------------------------------------------------------------
+
+def fig_layout(run: RunFiles, path: Path) -> Path:
+    """Fig. 1: initial robots, sensors, source, obstacle start and path."""
+    sc = run.sc
+    fig = _figure(5.6, 5.4)
+    ax = fig.add_axes([0.12, 0.1, 0.84, 0.8])
+    from ..layouts import obstacle_positions, sensor_positions, source_positions
+
+    q = sensor_positions(sc)
+    if len(q):
+        ax.plot(q[:, 0], q[:, 1], ".", ms=2.5, color="0.35", zorder=1, label=f"sensors ({len(q)})")
+    _obstacle_paths(ax, sc)
+    ob = obstacle_positions(sc, 0.0)
+    from matplotlib.patches import Circle
+
+    for k, o in enumerate(ob):
+        rad = sc.obstacles[k].radius
+        ax.plot(o[0], o[1], "o", ms=8, color="k", zorder=4, label="obstacle at t = 0" if k == 0 else None)
+        ax.add_patch(Circle(o, rad + sc.avoidance.rho_0, fill=False, ls=":", color="k", lw=1.0, zorder=4))
+    _sources(ax, source_positions(sc, 0.0))
+    if sc.n_robots:
+        _robots(ax, sc.robot_positions)
+        ax.plot([], [], "o", ms=9, mfc=_rc(0), mec="k", label=f"robots ({sc.n_robots})")
+    _domain(ax, sc)
+    ax.legend(loc="upper left", fontsize=7.5, framealpha=0.9)
+    ax.set_title("Fig. 1  Initial layout of actuators, sensors and obstacle", fontsize=10)
+    return _save(fig, path)
+
+
+def fig_frames(run: RunFiles, d: Path) -> list[Path | None]:
+    """Figs. 2-5: the renderer's frame (3D field, robots) at t = 1.0, 1.3, 1.8, 3.9 s."""
+    from .. import runtime
+    from . import raster
+
+    try:
+        runtime.current()
+    except RuntimeError:  # `taichi-mas plot` needs no simulation, only the renderer: start Taichi here
+        runtime.init()
+    out = []
+    norm = _norm_of(run) if run.snaps is not None else None
+    for num, t in FRAME_FIGURES:
+        data = run.snapshot(t)
+        if data is None:
+            out.append(None)
+            continue
+        img = raster.render_frame(data, run.sc, norm=norm)
+        H, W = img.shape[:2]
+        top = 34
+        fig = _figure(W / DPI, (H + top) / DPI)
+        ax = fig.add_axes([0, 0, 1, H / (H + top)])
+        ax.imshow(img, interpolation="nearest")
+        ax.set_axis_off()
+        fig.text(0.5, 1 - 0.5 * top / (H + top), f"Fig. {num}  Evolution of the diffusion process at t = {t:g} s",
+                 ha="center", va="center", fontsize=11)
+        out.append(_save(fig, d / f"fig{num:02d}_frame_t{t:.1f}s.png"))
+    return out
+
+
+def fig_obstacle_distance(run: RunFiles, path: Path) -> Path | None:
+    """Fig. 6: distance from the obstacle to the two robots that come nearest (robots 3 and 4 in the paper)."""
+    sc, s = run.sc, run.series
+    if not sc.obstacles or not sc.n_robots:
+        return None
+    d = {i: s[f"d_obs_{i}"] for i in range(1, sc.n_robots + 1)}
+    closest = sorted(sorted(d, key=lambda i: np.nanmin(d[i]))[:2])
+    fig = _figure(6.0, 3.8)
+    ax = fig.add_axes([0.12, 0.14, 0.84, 0.74])
+    for i in closest:
+        ax.plot(s["t"], d[i], color=_rc(i - 1), lw=1.8,
+                label=f"robot {i} (min {np.nanmin(d[i]):.4f} at t = {s['t'][np.nanargmin(d[i])]:.2f} s)")
+    ax.axhline(sc.avoidance.rho_0, color="k", ls="--", lw=1.0, label=f"$\\rho_0$ = {sc.avoidance.rho_0:g}")
+    ax.set_xlim(0, sc.time.T)
+    ax.set_ylim(0, max(0.3, 1.1 * sc.avoidance.rho_0))
+    ax.set_xlabel("t [s]")
+    ax.set_ylabel("distance to the obstacle")
+    ax.legend(fontsize=8)
+    ax.grid(alpha=0.3)
+    ax.set_title("Fig. 6  Distance between the obstacle and the robots", fontsize=10)
+    return _save(fig, path)
+
+
+def fig_trajectories(run: RunFiles, path: Path) -> Path | None:
+    """Fig. 7: robot trajectories over the whole run."""
+    sc, s = run.sc, run.series
+    if not sc.n_robots:
+        return None
+    fig = _figure(5.6, 5.4)
+    ax = fig.add_axes([0.12, 0.1, 0.84, 0.8])
+    _obstacle_paths(ax, sc)
+    from ..layouts import source_positions
+
+    _sources(ax, source_positions(sc, 0.0))
+    for i in range(1, sc.n_robots + 1):
+        x, y = s[f"x_{i}"], s[f"y_{i}"]
+        ax.plot(x, y, color=_rc(i - 1), lw=1.8, zorder=3)
+        ax.plot(x[0], y[0], "o", ms=5, mfc="white", mec=_rc(i - 1), zorder=4)
+    _robots(ax, np.column_stack([[s[f"x_{i}"][-1] for i in range(1, sc.n_robots + 1)],
+                                 [s[f"y_{i}"][-1] for i in range(1, sc.n_robots + 1)]]), size=10)
+    ax.plot([], [], "o", ms=5, mfc="white", mec="k", label="start")
+    ax.plot([], [], "o", ms=8, mfc="0.7", mec="k", label=f"end (t = {s['t'][-1]:g} s)")
+    _domain(ax, sc)
+    ax.legend(loc="upper left", fontsize=7.5, framealpha=0.9)
+    ax.set_title(f"Fig. 7  Robot trajectories, t \u2264 {s['t'][-1]:g} s", fontsize=10)
+    return _save(fig, path)
+
+
+def fig_sensor_sum(runs: dict, path: Path) -> Path:
+    """Fig. 8: the sum of the sensor readings over time, one curve per mode."""
+    fig = _figure(6.0, 3.8)
+    ax = fig.add_axes([0.12, 0.14, 0.84, 0.74])
+    for mode, run in runs.items():
+        s = run.series
+        label, colour, ls = MODE_STYLE.get(mode, (mode, "k", "-"))
+        y = s["sensor_sum"]
+        k = int(np.argmax(y))
+        if mode != "uncontrolled" and y[k] > 0:
+            label += f": final {100 * y[-1] / y[k]:.0f} % of peak"
+        ax.plot(s["t"], y, color=colour, ls=ls, lw=1.8, label=label)
+    ax.set_xlim(0, max(r.sc.time.T for r in runs.values()))
+    ax.set_ylim(bottom=min(0.0, min(float(np.min(r.series["sensor_sum"])) for r in runs.values())))
+    ax.set_xlabel("t [s]")
+    ax.set_ylabel("sum of sensor measurements")
+    ax.legend(fontsize=8)
+    ax.grid(alpha=0.3)
+    ax.set_title("Fig. 8  Evolution of the amount of pollutants", fontsize=10)
+    return _save(fig, path)
+
+
+def voronoi_cells(points: np.ndarray, Lx: float, Ly: float) -> list[np.ndarray]:
+    """Exact Voronoi cells of points in [0, Lx] x [0, Ly]: the box clipped by each bisector half-plane.
+
+    Cell i = {q : 2 (p_j - p_i) . q <= |p_j|^2 - |p_i|^2 for all j} (Sutherland-Hodgman clipping).
+    """
+    pts = np.asarray(points, dtype=np.float64).reshape(-1, 2)
+    cells = []
+    box = np.array([[0, 0], [Lx, 0], [Lx, Ly], [0, Ly]], dtype=np.float64)
+    for i, p in enumerate(pts):
+        poly = box
+        for j, q in enumerate(pts):
+            if j == i or np.allclose(p, q) or len(poly) == 0:
+                continue
+            n = 2 * (q - p)
+            c = q @ q - p @ p
+            side = poly @ n - c  # <= 0 inside
+            out = []
+            for k in range(len(poly)):
+                a, b = poly[k], poly[(k + 1) % len(poly)]
+                sa, sb = side[k], side[(k + 1) % len(poly)]
+                if sa <= 0:
+                    out.append(a)
+                if (sa < 0 < sb) or (sb < 0 < sa):
+                    out.append(a + (b - a) * (sa / (sa - sb)))
+            poly = np.array(out).reshape(-1, 2)
+        cells.append(poly)
+    return cells
+
+
+def fig_voronoi(run: RunFiles, path: Path) -> Path | None:
+    """Fig. 9: Voronoi cells at t = 0.6, 1.8, 3.0, 4.2 s: exact cells of the robots, and the
+    sensors coloured by the cell the controller used (snapshot labels)."""
+    sc = run.sc
+    if not sc.n_robots or run.snaps is None:
+        return None
+    shots = [(t, run.snapshot(t)) for t in VORONOI_TIMES]
+    shots = [(t, s) for t, s in shots if s is not None]
+    if not shots:
+        return None
+    fig = _figure(7.6, 7.6)
+    q = run.snaps["sensors"]
+    light = np.vstack([0.55 + 0.45 * (cm.robot_colour(r) / 255.0) for r in range(sc.n_robots)])
+    for k, (t, s) in enumerate(shots):
+        ax = fig.add_subplot(2, 2, k + 1)
+        lab = np.asarray(s["labels"]).reshape(-1)
+        if len(q) and len(lab) == len(q):
+            ok = (lab >= 0) & (lab < sc.n_robots)
+            ax.scatter(q[ok, 0], q[ok, 1], s=3.5, c=light[lab[ok]], linewidths=0, zorder=1)
+        if sc.n_robots <= 256:
+            for cell in voronoi_cells(s["pos"], sc.grid.Lx, sc.grid.Ly):
+                if len(cell):
+                    cc = np.vstack([cell, cell[:1]])
+                    ax.plot(cc[:, 0], cc[:, 1], color="k", lw=1.0, zorder=2)
+        if "centroid" in s:
+            c = np.asarray(s["centroid"]).reshape(-1, 2)
+            ax.plot(c[:, 0], c[:, 1], "+", color="k", ms=7, mew=1.2, zorder=3)
+        _robots(ax, s["pos"], size=9)
+        _domain(ax, sc)
+        ax.set_title(f"t = {t:g} s", fontsize=9)
+        ax.tick_params(labelsize=7)
+    fig.suptitle("Fig. 9  Evolution of Voronoi diagrams (+: cell centroids)", fontsize=10)
+    fig.subplots_adjust(left=0.08, right=0.97, bottom=0.07, top=0.91, wspace=0.25, hspace=0.3)
+    return _save(fig, path)
+
+
+def fig_safe(runs: dict, path: Path) -> Path:
+    """Fig. 10: the share of sensors in the safe band over time (CVT vs uniform in the paper)."""
+    fig = _figure(6.0, 3.8)
+    ax = fig.add_axes([0.12, 0.14, 0.84, 0.74])
+    shown = {m: r for m, r in runs.items() if m != "uncontrolled"} or runs
+    for mode, run in shown.items():
+        s = run.series
+        label, colour, ls = MODE_STYLE.get(mode, (mode, "k", "-"))
+        ax.plot(s["t"], 100 * s["safe_fraction"], color=colour, ls=ls, lw=1.8, label=label)
+    sc = next(iter(shown.values())).sc
+    ax.set_xlim(0, sc.time.T)
+    ax.set_ylim(0, 102)
+    ax.set_xlabel("t [s]")
+    ax.set_ylabel(f"safe sensors [%]  ({sc.sensors.safe_min:g} \u2264 \u03c1 \u2264 {sc.sensors.safe_max:g})")
+    ax.legend(fontsize=8, loc="lower right")
+    ax.grid(alpha=0.3)
+    ax.set_title("Fig. 10  Comparison of two robot deployment methods", fontsize=10)
+    return _save(fig, path)
+
+
+__all__ = ["plot_dir", "load_run", "RunFiles", "scenario_from_summary", "voronoi_cells", "fig_layout",
+           "fig_frames", "fig_obstacle_distance", "fig_trajectories", "fig_sensor_sum", "fig_voronoi",
+           "fig_safe", "PAPER_MODES"]

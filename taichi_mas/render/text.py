@@ -1,0 +1,143 @@
+"""Numbers and labels on a frame, written with Pillow (which imageio brings).
+
+The kernels draw every pixel of the picture; text is the one thing left to
+Pillow: the header (time, sum of readings, safe share), the axis ticks of both
+views, the colour bar's ticks and the robot numbers.
+"""
+
+from __future__ import annotations
+
+import functools
+import importlib.util
+import math
+from pathlib import Path
+
+import numpy as np
+from PIL import Image, ImageDraw, ImageFont
+
+TEXT = (30, 30, 30)
+MUTED = (90, 90, 90)
+
+
+@functools.lru_cache(maxsize=32)
+def font(size: int):
+    """DejaVu Sans (shipped with matplotlib; it has Greek letters), else Pillow's own font."""
+    size = max(6, int(round(size)))
+    spec = importlib.util.find_spec("matplotlib")
+    if spec and spec.origin:
+        path = Path(spec.origin).parent / "mpl-data" / "fonts" / "ttf" / "DejaVuSans.ttf"
+        if path.exists():
+            return ImageFont.truetype(str(path), size)
+    return ImageFont.load_default(size)
+
+
+def fmt(v: float) -> str:
+    """A concentration for a tick label: short, and 0 as 0."""
+    if v == 0:
+        return "0"
+    a = abs(v)
+    if 1e-3 <= a < 1e4:
+        s = f"{v:.3g}"
+    else:
+        s = f"{v:.1e}"
+    return s
+
+
+def annotate(im: Image.Image, lay, frame) -> None:
+    """What changes from frame to frame, drawn on the RGB image: the header numbers, robot numbers."""
+    from .colormap import robot_colour
+    from .raster import robot_radius_px
+
+    d = ImageDraw.Draw(im)
+    ui = lay.ui
+    parts = [f"t = {frame.t:6.3f} s"]
+    if frame.sensor_sum is not None:
+        parts.append(f"sum of readings = {frame.sensor_sum:.4g}")
+    if frame.safe_fraction is not None:
+        parts.append(f"safe sensors = {100 * frame.safe_fraction:5.1f} %")
+    d.text((lay.width / 2, lay.header / 2), "      ".join(parts), fill=TEXT, font=font(15 * ui), anchor="mm")
+    pos = np.asarray(frame.pos).reshape(-1, 2)
+    rad = robot_radius_px(lay, len(pos))
+    if len(pos) and rad >= 5:
+        f = font(max(7.0, 1.25 * rad if len(pos) < 10 else 1.0 * rad))
+        for r, p in enumerate(lay.to_px(pos)):
+            c = robot_colour(r)
+            lum = 0.2126 * c[0] + 0.7152 * c[1] + 0.0722 * c[2]
+            d.text((p[0], p[1] + 0.5), str(r + 1), fill=(0, 0, 0) if lum > 110 else (255, 255, 255),
+                   font=f, anchor="mm")
+
+
+def label_layer(lay, scene, ticks, grid: float) -> np.ndarray:
+    """(H, W, 4) RGBA, transparent but for the text that every frame shares (axes, ticks, titles)."""
+    im = Image.new("RGBA", (lay.width, lay.height), (0, 0, 0, 0))
+    d = ImageDraw.Draw(im)
+    ui = lay.ui
+    big, small = font(15 * ui), font(11.5 * ui)
+    hh = lay.header
+    if scene.title:
+        d.text((6 * ui, hh / 2), scene.title, fill=MUTED + (255,), font=small, anchor="lm")
+    d.line([(0, hh - 1), (lay.width, hh - 1)], fill=(200, 200, 200, 255), width=1)
+
+    mx0, my0, s = lay.map_rect
+    x_end, y_end = mx0 + s * scene.Lx, my0 + s * scene.Ly
+    for v in _ticks(scene.Lx, grid):
+        d.text((mx0 + v * s, y_end + 4 * ui), f"{v:g}", fill=MUTED + (255,), font=small, anchor="mt")
+    for v in _ticks(scene.Ly, grid):
+        d.text((mx0 - 5 * ui, my0 + (scene.Ly - v) * s), f"{v:g}", fill=MUTED + (255,), font=small, anchor="rm")
+    d.text((0.5 * (mx0 + x_end), y_end + 18 * ui), "x", fill=TEXT + (255,), font=small, anchor="mt")
+    d.text((mx0 - 30 * ui, 0.5 * (my0 + y_end)), "y", fill=TEXT + (255,), font=small, anchor="rm")
+
+    cx0, cx1, cy0, cy1 = lay.colourbar
+    for v in ticks:
+        y = cy0 + 0.5 * (1 - float(scene.norm(v))) * (cy1 - cy0)
+        d.line([(cx1 + 1, y), (cx1 + 4 * ui, y)], fill=MUTED + (255,), width=1)
+        d.text((cx1 + 6 * ui, y), fmt(v), fill=MUTED + (255,), font=small, anchor="lm")
+    d.text((0.5 * (cx0 + cx1), cy0 - 4 * ui), "\u03c1", fill=TEXT + (255,), font=big, anchor="mb")
+    _label_3d(d, lay, scene, ticks, grid, small, big)
+    return np.asarray(im)
+
+
+def _ticks(L: float, step: float) -> list[float]:
+    n = int(math.floor(L / step + 1e-9))
+    return [round(k * step, 10) for k in range(n + 1)]
+
+
+def _label_3d(d: ImageDraw.ImageDraw, lay, scene, ticks, grid, small, big) -> None:
+    Lx, Ly, zh = scene.Lx, scene.Ly, lay.z_half
+    _, _, f = lay.camera()
+    centre = lay.project([Lx / 2, Ly / 2, -zh])
+    # the floor corner nearest the viewer, and the two floor edges from it
+    corners = [(x, y) for x in (0.0, Lx) for y in (0.0, Ly)]
+    front = min(corners, key=lambda c: (np.array([c[0] - Lx / 2, c[1] - Ly / 2, -zh]) @ f))
+    # the z ticks go on the leftmost vertical edge; a floor tick at its foot would collide
+    left = min(corners, key=lambda c: lay.project([c[0], c[1], 0.0])[0])
+    for axis, L in ((0, Lx), (1, Ly)):
+        other = front[1 - axis]
+        for v in _ticks(L, grid):
+            w = [0.0, 0.0, -zh]
+            w[axis], w[1 - axis] = v, other
+            if abs(w[0] - left[0]) < 1e-12 and abs(w[1] - left[1]) < 1e-12:
+                continue
+            p = lay.project(w)
+            out = p - centre
+            out = out / (np.linalg.norm(out) + 1e-9)
+            q = p + out * 11 * lay.ui
+            d.text((q[0], q[1]), f"{v:g}", fill=MUTED + (255,), font=small, anchor="mm")
+        w = [0.0, 0.0, -zh]
+        w[axis], w[1 - axis] = 0.5 * L, other
+        p = lay.project(w)
+        out = p - centre
+        out = out / (np.linalg.norm(out) + 1e-9)
+        q = p + out * 30 * lay.ui
+        d.text((q[0], q[1]), "xy"[axis], fill=TEXT + (255,), font=small, anchor="mm")
+    # z ticks
+    for v in ticks:
+        z = zh * float(scene.norm(v))
+        p = lay.project([left[0], left[1], z])
+        d.line([(p[0] - 4 * lay.ui, p[1]), (p[0], p[1])], fill=MUTED + (255,), width=1)
+        d.text((p[0] - 6 * lay.ui, p[1]), fmt(v), fill=MUTED + (255,), font=small, anchor="rm")
+    top = lay.project([left[0], left[1], zh])
+    d.text((top[0], top[1] - 8 * lay.ui), "\u03c1(x, y, t)", fill=TEXT + (255,), font=big, anchor="mb")
+
+
+__all__ = ["font", "fmt", "annotate", "label_layer"]

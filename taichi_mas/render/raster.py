@@ -175,7 +175,7 @@ def pack(c):
 @ti.func
 def unpack(v):
     return ti.Vector([ti.cast(v & 255, ti.f32), ti.cast((v >> 8) & 255, ti.f32),
-                      ti.cast((v >> 16) & 255, ti.f32)]) / 255.0
+                      ti.cast((v >> 16) & 255, ti.f32)]) * ti.cast(1.0 / 255.0, ti.f32)
 
 
 @ti.kernel

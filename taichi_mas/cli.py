@@ -124,7 +124,13 @@ def _dispatch(args) -> int:
     if args.cmd == "plot":
         from .render.figures import plot_dir
 
-        for p in plot_dir(Path(args.dir)):
+        runtime.init("cpu", "f64")  # the frame figures are drawn by the Taichi renderer
+        try:
+            paths = plot_dir(Path(args.dir))
+        except (FileNotFoundError, ValueError) as e:
+            print(f"error: {e}", file=sys.stderr)
+            return 2
+        for p in paths:
             print(p)
         return 0
     if args.cmd == "bench":

@@ -69,19 +69,17 @@ SWEEP_ENTRIES = ("product", "zip", "replicates", "figure")
 # A batch keeps every row of every member in memory (Simulation.rows, plus a
 # copy while a member's series is cut out); this caps a batch's share.
 ROWS_BUDGET_BYTES = 768 * 2 ** 20
-# The engine's per-launch series buffer (B, chunk + 1, columns) is kept small.
-CHUNK_BUDGET_BYTES = 64 * 2 ** 20
 
 METRICS = (
     "n_robots", "peak_sensor_sum", "t_peak", "final_sensor_sum", "final_over_peak",
     "monotone_after_peak", "max_rise_after_peak", "final_mass", "final_safe_fraction",
     "safe_fraction_at_1", "safe_fraction_at_2", "safe_fraction_at_3", "safe_fraction_at_4",
-    "safe_fraction_at_5", "t_safe_90", "min_obstacle_distance", "unavoidable_collision_steps",
+    "safe_fraction_at_5", "min_safe_fraction", "t_min_safe", "t_safe_90", "min_obstacle_distance", "unavoidable_collision_steps",
     "max_overlap_fraction",
 )
 LABELS = {
     "final_over_peak": "final / peak sum of readings",
-    "t_safe_90": "time to 90 % safe sensors [s]",
+    "t_safe_90": "time to 90 % safe again [s]",
     "robots.count": "robots",
     "control.K_c": "K_c",
 }
@@ -207,10 +205,16 @@ def expand(data: dict, overrides=(), source: str = "<dict>") -> Plan:
         d = cfg._deepcopy(base)
         label = ", ".join(f"{k}={_literal(v)}" for k, v in values.items())
         where = f"{source} member {mid} ({label})"
-        for k, v in values.items():
-            cfg.apply_override(d, f"{k}={_literal(v)}", where)
-        d["name"] = f"{name}/{mid}"
-        members.append(Member(index, mid, values, cfg.from_dict(d, source=where)))
+        try:
+            for k, v in values.items():
+                cfg.apply_override(d, f"{k}={_literal(v)}", where)
+            d["name"] = f"{name}/{mid}"
+            # source stays the spec's path: relative paths in the config resolve against it
+            sc = cfg.from_dict(d, source=source)
+        except ConfigError as e:
+            msg = str(e)
+            raise ConfigError(where + msg[len(source):] if msg.startswith(source + ":") else msg) from None
+        members.append(Member(index, mid, values, sc))
     figure = _check_figure(sweep.get("figure"), keys, source)
     return Plan(source, name, keys, tuple(members), figure)
 
@@ -326,7 +330,7 @@ def member_bytes(sc: cfg.Scenario) -> int:
 class Batch:
     index: int
     members: tuple[Member, ...]
-    size: int  # members simulated, padding included (equal within a group)
+    size: int  # members simulated, padding included (one size per group: one compilation)
 
 
 def make_batches(members, max_batch: int, min_batches: int = 1) -> list[Batch]:
@@ -343,7 +347,7 @@ def make_batches(members, max_batch: int, min_batches: int = 1) -> list[Batch]:
         size = math.ceil(len(ms) / n)
         chunks = [ms[i:i + size] for i in range(0, len(ms), size)]
         for c in chunks:
-            out.append(Batch(len(out), tuple(c), size if len(chunks) > 1 else len(c)))
+            out.append(Batch(len(out), tuple(c), size))
     return out
 
 
@@ -358,11 +362,8 @@ def run_batch(scenarios: list[cfg.Scenario], n_real: int, want_series: bool = Fa
     from .simulation import Simulation
     from .trackers import Tracker
 
-    base = scenarios[0]
     B = len(scenarios)
-    cols = engine.n_columns(base.n_robots)
-    chunk = max(1, min(base.run.chunk_steps or base.n_steps, CHUNK_BUDGET_BYTES // (B * cols * 8) - 1))
-    sim = Simulation(scenarios, chunk_steps=chunk)
+    sim = Simulation(scenarios)
     trackers = []
     if on_progress is not None:
         class _Report(Tracker):
@@ -401,6 +402,8 @@ def _metric_row(m: dict, sc: cfg.Scenario) -> dict:
         out[k] = m[k]
     for s in range(1, 6):
         out[f"safe_fraction_at_{s}"] = m["safe_fraction_at"].get(str(s))
+    out["min_safe_fraction"] = m.get("min_safe_fraction")
+    out["t_min_safe"] = m.get("t_min_safe")
     out["t_safe_90"] = m["t_safe_90"]
     d = [x for x in m["min_obstacle_distance"] if x is not None]
     out["min_obstacle_distance"] = min(d) if d else None
@@ -467,7 +470,12 @@ def _ray(batches, want_series, arch, precision, seed, address, workers, quiet) -
         if fwd:
             kw["runtime_env"] = {"env_vars": fwd}
         if address:
-            ray.init(address=address, **kw)
+            try:
+                ray.init(address=address, **kw)
+            except (ConnectionError, RuntimeError) as e:
+                raise ConfigError(f"--address {address}: cannot connect to a Ray cluster there ({e}); check "
+                                  "`ray status` on the head node, or drop --address to start a local "
+                                  "instance") from None
         else:
             ray.init(num_cpus=workers, **kw)
         started = True
@@ -487,7 +495,10 @@ def _ray(batches, want_series, arch, precision, seed, address, workers, quiet) -
                 try:
                     res, info = ray.get(ref)
                 except ray.exceptions.RayError as e:
-                    yield bt, None, f"{type(e).__name__}: {str(e).strip().splitlines()[0]}"
+                    cause = getattr(e, "cause", None)  # a RayTaskError wraps the task's own exception
+                    msg = f"{type(cause).__name__}: {cause}" if cause is not None else \
+                        f"{type(e).__name__}: {str(e).strip().splitlines()[-1]}"
+                    yield bt, None, msg
                     continue
                 yield bt, res, info
     finally:
@@ -629,7 +640,9 @@ def run_sweep(plan: Plan, out: str | Path, engine: str = "local", address: str |
     progress = SweepProgress(len(plan.members), len(rows), enabled=not quiet and not os.environ.get("CI"))
     seed = plan.members[0].scenario.run.seed
     t0 = time.perf_counter()
-    if engine == "local":
+    if not batches:
+        stream = iter(())
+    elif engine == "local":
         stream = _local(batches, series, arch, precision, seed, progress)
     else:
         stream = _ray(batches, series, arch, precision, seed, address, workers, quiet)
@@ -666,7 +679,7 @@ def run_sweep(plan: Plan, out: str | Path, engine: str = "local", address: str |
         "members_per_s": len(ran) / wall if wall > 0 else None, "csv": str(path), "versions": versions(),
     }
     if plan.figure and not failed and len(rows) == len(plan.members):
-        report["figure"] = str(plot(out, **plan.figure))
+        report["figure"] = str(plot(out, **plan.figure, title=plan.name))
     metrics.write_json(out / "sweep.json", report)
     if failed:
         lost = sum(len(x["members"]) for x in failed)
@@ -686,7 +699,7 @@ def _write_member(d: Path, m: Member, r: dict) -> None:
 # --- the figure -----------------------------------------------------------------------
 
 def plot(out: str | Path, x: str, hue: str | None = None,
-         y=("final_over_peak", "t_safe_90")) -> Path:
+         y=("final_over_peak", "t_safe_90"), title: str | None = None) -> Path:
     """DIR/sweep.png: each metric in y against x, one line per hue value, the
     mean over all other members (replicates) with +-1 standard deviation."""
     from matplotlib.figure import Figure
@@ -724,7 +737,7 @@ def plot(out: str | Path, x: str, hue: str | None = None,
         if hue:
             ax.legend(fontsize=7)
     n_rep = len(table) // max(1, len(xs) * len(hues))
-    fig.suptitle(f"{out.name}: mean +- sd over {n_rep} members per point", fontsize=9)
+    fig.suptitle(f"{title or out.name}: mean +- sd over {n_rep} members per point", fontsize=9)
     path = out / "sweep.png"
     fig.savefig(path)
     return path

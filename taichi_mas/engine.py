@@ -79,6 +79,18 @@ def record_robots(st: ti.template(), b, row, n):
 
 
 @ti.func
+def write_row(st: ti.template(), b, row, n, mass, s_sum, n_safe):
+    """Item 4 of spec 11: the row of step n (the robots' unavoidable count is added by the step)."""
+    st.series[b, row, C_T] = n * st.P[b, I.DT]
+    st.series[b, row, C_MASS] = mass
+    st.series[b, row, C_SUM] = s_sum
+    st.series[b, row, C_SAFE] = n_safe / ti.max(st.n_sensors, 1)
+    st.series[b, row, C_OVERLAP] = st.overlap[b]
+    st.series[b, row, C_UNAVOIDABLE] = 0.0
+    record_robots(st, b, row, n)
+
+
+@ti.func
 def field_mass(st: ti.template(), b, p):
     m = ti.f64(0.0)
     for i in range(st.nx):
@@ -190,13 +202,7 @@ def observe_member(st: ti.template(), b, n, p, row):
         release_on = is_active(st, b, n) and st.IP[b, I.MODE] != 2
         for r in range(st.n_robots):
             cells.release_rate(st, b, r, release_on)
-    st.series[b, row, C_T] = n * st.P[b, I.DT]
-    st.series[b, row, C_MASS] = field_mass(st, b, p)
-    st.series[b, row, C_SUM] = s_sum
-    st.series[b, row, C_SAFE] = n_safe / ti.max(st.n_sensors, 1)
-    st.series[b, row, C_OVERLAP] = st.overlap[b]
-    st.series[b, row, C_UNAVOIDABLE] = 0.0
-    record_robots(st, b, row, n)
+    write_row(st, b, row, n, field_mass(st, b, p), s_sum, n_safe)
 
 
 @ti.kernel
@@ -291,13 +297,7 @@ def record_parallel(st: ti.template(), n: ti.i32, p: ti.i32, row: ti.i32):
         m = ti.f64(0.0)
         for i in range(st.nx):
             m += st.row_acc[b, i]
-        st.series[b, row, C_T] = n * st.P[b, I.DT]
-        st.series[b, row, C_MASS] = m * st.P[b, I.HX] * st.P[b, I.HY]
-        st.series[b, row, C_SUM] = s_sum
-        st.series[b, row, C_SAFE] = n_safe / ti.max(st.n_sensors, 1)
-        st.series[b, row, C_OVERLAP] = st.overlap[b]
-        st.series[b, row, C_UNAVOIDABLE] = 0.0
-        record_robots(st, b, row, n)
+        write_row(st, b, row, n, m * st.P[b, I.HX] * st.P[b, I.HY], s_sum, n_safe)
 
 
 @ti.kernel

@@ -1,0 +1,174 @@
+"""The fast field update (taichi_mas.stencil) against the plain per-row path.
+
+The plain path is a loop of ``engine.substep_parallel`` (diffusion.diffuse_row
+per row, then engine.add_sources). The fast path computes the same formula
+per node; the fused (temporally blocked) path computes the same substeps
+tile by tile. Neither is bit-identical: Taichi compiles with fast math, so
+LLVM may associate a + b - 2c differently in each kernel.
+
+Round-off bound used below: one substep evaluates a sum of at most 8 terms
+whose magnitudes add up to at most (1 + 4 cx + 4 cy) max|rho| <= 2 max|rho|
+(stability: cx + cy <= 1/4), so two evaluation orders differ by at most
+8 * eps * 2 max|rho| = 16 eps max|rho|. The update is non-expansive in the
+max norm (non-negative weights summing to 1; the Robin C2 term grows a
+difference by a factor 1 + 2 h cx |C2| < 1.01 per substep), so after n
+substeps the paths differ by at most 16 n eps max|rho| (a splat's value
+differs by a few eps of itself, far below that). eps = 2^-52 (f64), 2^-23
+(f32).
+
+One batch shape (2 members, 67 x 45 nodes, 17 substeps per control step)
+per precision keeps compilation to one State and one Blocking each.
+"""
+
+import functools
+import math
+
+import numpy as np
+import pytest
+
+from taichi_mas import config, engine, stencil
+from taichi_mas.simulation import Simulation
+
+NX, NY = 67, 45
+SUBSTEPS = 17  # odd and above K_MAX: two fused passes (9 + 8), one of them out of place
+STRIP = 8  # rows per strip in the tests: halos (up to 16 rows) then span several strips
+EPS = {"f64": 2.0 ** -52, "f32": 2.0 ** -23}
+
+
+def plain_advance(st, p, t0, n_sub, dt_s):
+    for sub in range(n_sub):
+        engine.substep_parallel(st, (p + sub) % 2, t0 + sub * dt_s)
+
+
+def bound(n_sub, field, precision):
+    return 16 * n_sub * EPS[precision] * np.max(np.abs(field))
+
+
+def member(tmp_path, seed, boundary, sources):
+    rng = np.random.default_rng(seed)
+    path = tmp_path / f"ic{seed}.npy"
+    # positive readings, so that every actuator releases (spec 7)
+    np.save(path, rng.uniform(0.0, 1.0, (NX, NY)))
+    dt = 0.002
+    h2 = min(1 / (NX - 1), 1 / (NY - 1)) ** 2
+    k = 0.2 * SUBSTEPS * h2 / dt  # k dt_s (1/hx^2 + 1/hy^2) < 0.4: stable
+    return config.from_dict({
+        "grid": {"nx": NX, "ny": NY},
+        "time": {"T": 0.04, "dt": dt, "substeps": SUBSTEPS},
+        "diffusion": {"k": k},
+        "boundary": boundary,
+        "initial": {"type": "file", "path": str(path)},
+        "sources": sources,
+        "sensors": {"layout": "nodes", "stride": 4},
+        "robots": {"positions": [[0.3, 0.3], [0.7, 0.62], [0.52, 0.04]], "t_react": 0.0},
+        "control": {"K_c": 0.05, "period": 2 * dt},
+        "run": {"engine": "parallel"},
+    })
+
+
+def batch(tmp_path):
+    """Two members: Dirichlet on some sides and Robin with non-zero C1, C2 on
+    the others (different sides in each), a decaying, a moving, a switched
+    (t_on inside a control step) and a boundary source."""
+    a = member(tmp_path, 1,
+               {"x0": {"type": "dirichlet", "C": 0.25}, "x1": {"type": "robin", "C1": 0.3, "C2": -0.4},
+                "y0": {"type": "robin", "C1": -0.2, "C2": 0.1}, "y1": {"type": "dirichlet", "C": -0.5}},
+               [{"strength": 0.01, "position": [0.41, 0.52]},
+                {"strength": 0.02, "profile": "exp", "decay": 2.0, "position": [0.999, 0.5]},
+                {"strength": 0.05, "position": [0.2, 0.2], "waypoints": [[0.8, 0.9]], "speed": 3.0},
+                {"strength": 0.03, "t_on": 0.0051, "position": [0.0, 0.37]}])
+    b = member(tmp_path, 2,
+               {"x0": {"type": "robin", "C1": 0.5, "C2": 0.2}, "x1": {"type": "dirichlet", "C": 0.1},
+                "y0": {"type": "dirichlet", "C": 0.3}, "y1": {"type": "robin", "C1": -0.1, "C2": -0.3}},
+               [{"strength": 0.02, "position": [1.0, 1.0]},
+                {"strength": 0.04, "profile": "exp", "decay": 5.0, "position": [0.5, 0.5],
+                 "waypoints": [[0.1, 0.5]], "speed": 2.0},
+                {"strength": 0.01, "t_on": 0.003, "t_off": 0.0111, "position": [0.33, 0.77]},
+                {"strength": 0.0}])
+    return [a, b]
+
+
+def run(scs, advance, monkeypatch, n_steps=6):
+    monkeypatch.setattr(stencil, "advance_field", advance)
+    sim = Simulation(scs, engine_name="parallel")
+    sim.advance(n_steps)
+    return sim.fields(), sim.robots()["release"], sim.t
+
+
+VARIANTS = {
+    "fast": functools.partial(stencil.advance_field, max_fused=1),
+    "fused16": functools.partial(stencil.advance_field, max_fused=16, strip_rows=STRIP),
+    "fused5": functools.partial(stencil.advance_field, max_fused=5, strip_rows=STRIP),
+}
+
+
+def check_simulation(tmp_path, monkeypatch, precision):
+    scs = batch(tmp_path)
+    ref, release, t = run(scs, plain_advance, monkeypatch)
+    assert np.all(release > 0)  # the actuators take part
+    n_sub = round(t / scs[0].time.dt) * SUBSTEPS
+    for name, adv in VARIANTS.items():
+        got, _, _ = run(scs, adv, monkeypatch)
+        for b in range(2):
+            err = np.max(np.abs(got[b] - ref[b]))
+            assert err <= bound(n_sub, ref[b], precision), (name, b, err)
+    # the Dirichlet sides hold their value exactly (the y side at the corners)
+    a = got[0]
+    assert np.all(a[0, :-1] == 0.25) and np.all(a[:, -1] == -0.5)
+
+
+def test_simulation_fast_and_fused_equal_plain_f64(tmp_path, monkeypatch):
+    check_simulation(tmp_path, monkeypatch, "f64")
+
+
+def test_simulation_fast_and_fused_equal_plain_f32(tmp_path, monkeypatch, f32):
+    check_simulation(tmp_path, monkeypatch, "f32")
+
+
+@pytest.mark.parametrize("precision", ["f64", "f32"])
+def test_substep_counts_and_parities(tmp_path, monkeypatch, precision, request):
+    # straight on the State: any n_sub from either parity, random fields and
+    # release rates; the result must sit at parity (p + n_sub) % 2
+    if precision == "f32":
+        request.getfixturevalue("f32")
+    scs = batch(tmp_path)
+    sim = Simulation(scs, engine_name="parallel")
+    st = sim.st
+    rng = np.random.default_rng(7)
+    rho0 = rng.uniform(-1, 1, st.rho.shape).astype(st.rho.to_numpy().dtype)
+    st.release.from_numpy(rng.uniform(0.0, 0.05, st.release.shape))
+    st.pos.from_numpy(rng.uniform(0.0, 1.0, st.pos.shape))
+    dt_s = scs[0].time.dt / SUBSTEPS
+    t0 = 0.0047  # the switched sources turn on and off inside these runs
+    for n_sub in (1, 2, 3, 7, 16, 33):
+        for p in (0, 1):
+            q = (p + n_sub) % 2
+            st.rho.from_numpy(rho0)
+            plain_advance(st, p, t0, n_sub, dt_s)
+            ref = st.rho.to_numpy()[:, q].astype(np.float64)
+            for name, adv in VARIANTS.items():
+                st.rho.from_numpy(rho0)
+                adv(st, p, t0, n_sub, dt_s)
+                got = st.rho.to_numpy()[:, q].astype(np.float64)
+                err = np.max(np.abs(got - ref))
+                assert err <= bound(n_sub, ref, precision), (name, n_sub, p, err)
+
+
+def test_pass_sizes():
+    # ceil(n / m) passes, sizes within 1 of each other, largest first
+    for n in range(1, 70):
+        for m in (1, 2, 5, 16):
+            sizes = stencil.pass_sizes(n, m)
+            assert sum(sizes) == n
+            assert len(sizes) == math.ceil(n / m)
+            assert max(sizes) <= m and max(sizes) - min(sizes) <= 1
+            assert sizes == sorted(sizes, reverse=True)
+
+
+def test_blocking_rejects_bad_arguments(tmp_path):
+    scs = batch(tmp_path)
+    st = Simulation(scs, engine_name="parallel").st
+    with pytest.raises(ValueError, match="max_fused"):
+        stencil.advance_blocked(st, 0, 0.0, 4, 1e-4, max_fused=stencil.K_MAX + 1)
+    with pytest.raises(ValueError, match="strip_rows"):
+        stencil.blocking_for(st, -3)

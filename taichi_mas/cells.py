@@ -136,7 +136,7 @@ def assign_exact(st: ti.template(), b, s):
 @ti.func
 def finish_centroid(st: ti.template(), b, r):
     m = st.cell_acc[b, r, 0]
-    if m > MASS_EPS:
+    if m > ti.f64(MASS_EPS):
         st.centroid[b, r, 0] = st.cell_acc[b, r, 1] / m
         st.centroid[b, r, 1] = st.cell_acc[b, r, 2] / m
     else:
@@ -219,7 +219,8 @@ def in_gabriel_cell(st: ti.template(), b, i, q):
     pi = robot_p(st, b, i)
     di = (q - pi).norm_sqr()
     rr = st.cell_radius[b, i]
-    inside = di <= rr * rr * (1.0 + 1e-12) + 1e-300
+    # f64 literals: in an f32 build plain ones would round 1 + 1e-12 to 1 and 1e-300 to 0
+    inside = di <= rr * rr * ti.f64(1.0 + 1e-12) + ti.f64(1e-300)
     for a in range(st.n_neighbour[b, i]):
         if inside:
             # the same squared-distance comparison as the exact cells, so that

@@ -65,6 +65,9 @@ def init(arch: str | None = None, precision: str = "f64", seed: int = 0,
         sim = sys.modules.get("taichi_mas.simulation")
         if sim is not None:
             sim._STATE_CACHE.clear()  # their fields died with the reset
+        binning = sys.modules.get("taichi_mas.binning")
+        if binning is not None:
+            binning._BINNERS.clear()
     fp = ti.f64 if precision == "f64" else ti.f32
     kw = dict(default_fp=fp, default_ip=ti.i32, random_seed=seed,
               offline_cache=offline_cache, log_level=ti.WARN if quiet else ti.INFO)

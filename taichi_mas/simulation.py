@@ -359,7 +359,7 @@ class Simulation:
             engine.advance_fused(st, 0, 0, p, 0, self.shape.B == 1)
         else:
             engine.read_parallel(st, -1, p)
-            engine.cells_parallel(st, -1)
+            binning.warm_up(st)
             engine.record_parallel(st, -1, p, 0)
             engine.substep_parallel(st, p, 0.0)
             engine.robots_parallel(st, -1, 0)

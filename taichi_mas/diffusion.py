@@ -45,7 +45,12 @@ def fixed_value(P: ti.template(), IP: ti.template(), b, i, j, nx, ny):
 
 @ti.func
 def diffuse_row(rho: ti.template(), P: ti.template(), IP: ti.template(), b, p, i):
-    """Row i of one substep: rho[b, 1-p, i, :] from rho[b, p, :, :]."""
+    """Row i of one substep: rho[b, 1-p, i, :] from rho[b, p, :, :].
+
+    Returns sum_j w_ij rho[b, p, i, j] in f64, the row's share of the
+    trapezoid mass before the substep (hx*hy applied by the caller): the
+    values are in registers anyway, so the mass costs no second pass.
+    """
     real = rho.dtype
     nx = ti.static(rho.shape[2])
     ny = ti.static(rho.shape[3])
@@ -72,14 +77,17 @@ def diffuse_row(rho: ti.template(), P: ti.template(), IP: ti.template(), b, p, i
         gx = ti.cast(2.0 * hx * P[b, I.BC_C1 + 3 * X1], real)
         ax = ti.cast(2.0 * hx * P[b, I.BC_C2 + 3 * X1], real)
     x_fixed = (i == 0 and is_dirichlet(IP, b, X0)) or (i == nx - 1 and is_dirichlet(IP, b, X1))
+    mass = ti.f64(0.0)
     if x_fixed:
         side = X0 if i == 0 else X1
         cval = ti.cast(P[b, I.BC_C + 3 * side], real)
-        for j in range(ny):
+        for j in range(1, ny - 1):
+            mass += ti.cast(rho[b, p, i, j], ti.f64)
             rho[b, q, i, j] = cval
     else:
         for j in range(1, ny - 1):
             c = rho[b, p, i, j]
+            mass += ti.cast(c, ti.f64)
             lap_x = rho[b, p, im, j] + rho[b, p, ip, j] + gx + ax * c - 2 * c
             lap_y = rho[b, p, i, j - 1] + rho[b, p, i, j + 1] - 2 * c
             rho[b, q, i, j] = c + cx * lap_x + cy * lap_y
@@ -88,6 +96,7 @@ def diffuse_row(rho: ti.template(), P: ti.template(), IP: ti.template(), b, p, i
         j = 0 if e == 0 else ny - 1
         jn = 1 if e == 0 else ny - 2
         side = Y0 if e == 0 else Y1
+        mass += 0.5 * ti.cast(rho[b, p, i, j], ti.f64)
         if is_dirichlet(IP, b, side):
             rho[b, q, i, j] = ti.cast(P[b, I.BC_C + 3 * side], real)
         elif not x_fixed:
@@ -97,6 +106,11 @@ def diffuse_row(rho: ti.template(), P: ti.template(), IP: ti.template(), b, p, i
             lap_x = rho[b, p, im, j] + rho[b, p, ip, j] + gx + ax * c - 2 * c
             lap_y = 2 * rho[b, p, i, jn] + gy + ay * c - 2 * c
             rho[b, q, i, j] = c + cx * lap_x + cy * lap_y
+        elif x_fixed:
+            rho[b, q, i, j] = ti.cast(P[b, I.BC_C + 3 * (X0 if i == 0 else X1)], real)
+    if i == 0 or i == nx - 1:
+        mass *= 0.5
+    return mass
 
 
 @ti.func

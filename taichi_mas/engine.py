@@ -152,8 +152,9 @@ def robot_step(st: ti.template(), b, r, n):
 # --- the fused driver -----------------------------------------------------------
 
 @ti.func
-def observe_member(st: ti.template(), b, n, p, row):
-    """Spec 11 items 1-4 for member b at step n (serial)."""
+def observe_member(st: ti.template(), b, n, p, row, with_mass):
+    """Spec 11 items 1-4 for member b at step n (serial). Without with_mass
+    the mass column is left to the first substep, which sums it on the way."""
     s_sum = ti.f64(0.0)
     n_safe = 0
     lo = st.P[b, I.SAFE_MIN]
@@ -202,7 +203,10 @@ def observe_member(st: ti.template(), b, n, p, row):
         release_on = is_active(st, b, n) and st.IP[b, I.MODE] != 2
         for r in range(st.n_robots):
             cells.release_rate(st, b, r, release_on)
-    write_row(st, b, row, n, field_mass(st, b, p), s_sum, n_safe)
+    mass = ti.f64(0.0)
+    if with_mass:
+        mass = field_mass(st, b, p)
+    write_row(st, b, row, n, mass, s_sum, n_safe)
 
 
 @ti.kernel
@@ -218,13 +222,16 @@ def advance_fused(st: ti.template(), n0: ti.i32, n_steps: ti.i32, p0: ti.i32, ob
         p = p0
         for m in range(n_steps + observe_last):
             n = n0 + m
-            observe_member(st, b, n, p, m)
+            observe_member(st, b, n, p, m, m == n_steps)
             if m < n_steps:
                 t = n * st.P[b, I.DT]
                 dt_s = st.P[b, I.DT_S]
                 for sub in range(st.substeps):
+                    mass = ti.f64(0.0)
                     for i in range(st.nx):
-                        diffusion.diffuse_row(st.rho, st.P, st.IP, b, p, i)
+                        mass += diffusion.diffuse_row(st.rho, st.P, st.IP, b, p, i)
+                    if sub == 0:  # the mass of rho(t_n), read by this pass anyway
+                        st.series[b, m, C_MASS] = mass * st.P[b, I.HX] * st.P[b, I.HY]
                     add_sources(st, b, 1 - p, t + sub * dt_s)
                     p = 1 - p
                 un = 0

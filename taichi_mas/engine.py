@@ -23,6 +23,8 @@ from . import cells, diffusion, motion
 from . import params as I
 from .motion import vec2
 
+SPREAD = 1024  # loop iterations per batch member in the fused driver (see advance_fused)
+
 # series columns
 C_T, C_MASS, C_SUM, C_SAFE, C_OVERLAP, C_UNAVOIDABLE = range(6)
 N_BASE = 6
@@ -209,6 +211,30 @@ def observe_member(st: ti.template(), b, n, p, row, with_mass):
     write_row(st, b, row, n, mass, s_sum, n_safe)
 
 
+@ti.func
+def advance_member(st: ti.template(), b, n0, n_steps, p0, observe_last):
+    """Steps n0 .. n0+n_steps-1 of member b, serially (spec 11, items 1-6)."""
+    p = p0
+    for m in range(n_steps + observe_last):
+        n = n0 + m
+        observe_member(st, b, n, p, m, m == n_steps)
+        if m < n_steps:
+            t = n * st.P[b, I.DT]
+            dt_s = st.P[b, I.DT_S]
+            for sub in range(st.substeps):
+                mass = ti.f64(0.0)
+                for i in range(st.nx):
+                    mass += diffusion.diffuse_row(st.rho, st.P, st.IP, b, p, i)
+                if sub == 0:  # the mass of rho(t_n), read by this pass anyway
+                    st.series[b, m, C_MASS] = mass * st.P[b, I.HX] * st.P[b, I.HY]
+                add_sources(st, b, 1 - p, t + sub * dt_s)
+                p = 1 - p
+            un = 0
+            for r in range(st.n_robots):
+                un += robot_step(st, b, r, n)
+            st.series[b, m, C_UNAVOIDABLE] = un
+
+
 @ti.kernel
 def advance_fused(st: ti.template(), n0: ti.i32, n_steps: ti.i32, p0: ti.i32, observe_last: ti.i32,
                   serial: ti.template()):
@@ -218,26 +244,16 @@ def advance_fused(st: ti.template(), n0: ti.i32, n_steps: ti.i32, p0: ti.i32, ob
     """
     if ti.static(serial):
         ti.loop_config(serialize=True)
-    for b in range(st.B):
-        p = p0
-        for m in range(n_steps + observe_last):
-            n = n0 + m
-            observe_member(st, b, n, p, m, m == n_steps)
-            if m < n_steps:
-                t = n * st.P[b, I.DT]
-                dt_s = st.P[b, I.DT_S]
-                for sub in range(st.substeps):
-                    mass = ti.f64(0.0)
-                    for i in range(st.nx):
-                        mass += diffusion.diffuse_row(st.rho, st.P, st.IP, b, p, i)
-                    if sub == 0:  # the mass of rho(t_n), read by this pass anyway
-                        st.series[b, m, C_MASS] = mass * st.P[b, I.HX] * st.P[b, I.HY]
-                    add_sources(st, b, 1 - p, t + sub * dt_s)
-                    p = 1 - p
-                un = 0
-                for r in range(st.n_robots):
-                    un += robot_step(st, b, r, n)
-                st.series[b, m, C_UNAVOIDABLE] = un
+        for b in range(st.B):
+            advance_member(st, b, n0, n_steps, p0, observe_last)
+    else:
+        # Taichi's CPU backend runs a range-for of up to a few hundred
+        # iterations on one thread (measured: 256 heavy iterations used one
+        # core, 1,024 both) whatever loop_config(block_dim) says; so every
+        # member owns SPREAD iterations, of which only the first works.
+        for tb in range(st.B * SPREAD):
+            if tb % SPREAD == 0:
+                advance_member(st, tb // SPREAD, n0, n_steps, p0, observe_last)
 
 
 # --- the parallel driver ----------------------------------------------------------

@@ -1,0 +1,206 @@
+"""`taichi-mas bench`: the performance matrix, baselines measured in the same run.
+
+Rows (each a dict in the JSON, a line in the table):
+- ``paper``: the paper scenario (31 x 31, 2,500 steps, 4 robots) after
+  compile, no rendering or files, against the plain NumPy implementation of
+  the same work (taichi_mas.reference); start-up of a fresh and of a warm
+  offline cache (subprocesses);
+- ``stencil``: node-updates/s of the field update against a NumPy slicing
+  stencil and a copy kernel (the bandwidth bound), by grid size, precision
+  and substeps per pass (benchmarks/stencil_bench.py);
+- ``lloyd``: one Lloyd step (labels + centroids) against cKDTree + bincount
+  and a Taichi brute force, by robot count (benchmarks/lloyd_bench.py);
+- ``control_step``: a full control step of configs/large_4096.toml, and its
+  memory per node;
+- ``batch``: scenario-steps/s of B paper scenarios per launch against the
+  same members one by one (benchmarks/batch_bench.py).
+
+Every timing: warm-up (compile) excluded and reported apart, ti.sync()
+before the clock stops, the best of a few repeats.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import platform
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parent.parent
+BENCH_DIR = ROOT / "benchmarks"
+
+
+def _scripts():
+    if str(BENCH_DIR) not in sys.path:
+        sys.path.insert(0, str(BENCH_DIR))
+
+
+def environment() -> dict:
+    from . import runtime
+
+    rt = runtime.current()
+    return {"arch": rt.arch, "requested_arch": rt.requested_arch, "device": rt.device,
+            "threads": os.cpu_count(), "versions": runtime.versions(), "date": time.strftime("%Y-%m-%d"),
+            "machine": platform.machine()}
+
+
+def measure_paper(repeats: int = 7) -> dict:
+    import taichi as ti
+
+    from . import config, reference
+    from .simulation import Simulation
+
+    sc = config.load(ROOT / "configs" / "paper_icma05.toml")
+    sim = Simulation(sc)
+    sim.run()  # compiles
+    best = float("inf")
+    for _ in range(repeats):
+        sim.reset()
+        t0 = time.perf_counter()
+        sim.run()
+        ti.sync()
+        best = min(best, time.perf_counter() - t0)
+    t0 = time.perf_counter()
+    reference.run(sc)
+    numpy_s = time.perf_counter() - t0
+    return {"row": "paper", "steps": sc.n_steps, "taichi_s": best, "compile_s": sim.compile_time_s,
+            "numpy_reference_s": numpy_s, "speedup_vs_numpy": numpy_s / best}
+
+
+def measure_startup() -> dict:
+    """Wall time of `taichi-mas run` on the paper config, with an empty and a warm offline cache."""
+    exe = [sys.executable, "-m", "taichi_mas.cli", "run", str(ROOT / "configs" / "paper_icma05.toml"),
+           "--no-render", "--quiet"]
+    out = {}
+    with tempfile.TemporaryDirectory() as cache, tempfile.TemporaryDirectory() as od:
+        env = dict(os.environ, TI_OFFLINE_CACHE_FILE_PATH=cache)
+        for key in ("cold_s", "warm_s"):
+            t0 = time.perf_counter()
+            subprocess.run(exe + ["--out", od], env=env, check=True, capture_output=True)
+            out[key] = time.perf_counter() - t0
+    return {"row": "startup", **out}
+
+
+def measure_control_step(n_steps: int = 10, config_name: str = "large_4096.toml", precision: str = "f32") -> dict:
+    import numpy as np
+    import taichi as ti
+
+    from . import config
+    from .simulation import Simulation
+
+    sc = config.load(ROOT / "configs" / config_name, ["robots.t_react=0"])
+    t0 = time.perf_counter()
+    sim = Simulation(sc)
+    sim.advance(1)  # compile + the first cell update
+    warm = time.perf_counter() - t0
+    t0 = time.perf_counter()
+    sim.advance(n_steps)
+    ti.sync()
+    per = (time.perf_counter() - t0) / n_steps
+    st = sim.st
+    nbytes = sum(f.dtype.to_string() in ("f64", "i64") and 8 * int(np.prod(f.shape)) or 4 * int(np.prod(f.shape))
+                 for f in vars(st).values() if isinstance(f, ti.Field))
+    nodes = sc.grid.nx * sc.grid.ny
+    return {"row": "control_step", "config": config_name, "precision": precision, "nodes": nodes,
+            "n_robots": sc.n_robots, "n_sensors": sim.shape.n_sensors, "substeps": sc.substeps,
+            "period_steps": sc.period_steps, "s_per_step": per, "warmup_s": warm,
+            "bytes_per_node": nbytes / nodes, "field_bytes": nbytes}
+
+
+def _init(precision: str, arch: str | None):
+    from . import runtime
+
+    runtime.init(arch, precision)
+
+
+def run(quick: bool, arch: str | None, log=print) -> list[dict]:
+    _scripts()
+    rows = []
+
+    def add(r):
+        rows.append(r)
+        log(line(r))
+
+    _init("f64", arch)
+    env = environment()
+    log(f"# taichi-mas bench on {env['device']} ({env['arch']}), taichi {env['versions']['taichi']}")
+    add(measure_paper())
+    add(measure_startup())
+    import stencil_bench
+
+    sizes = (256, 1024) if quick else (256, 1024, 2048, 4096, 8192)
+    for prec in ("f32", "f64"):
+        _init(prec, arch)
+        for n in sizes:
+            if prec == "f64" and (n > 4096 or quick and n < 1024):
+                continue
+            for n_sub in ((1,) if quick or n < 1024 else (1, 4, 16)):
+                r = stencil_bench.measure_stencil(n, prec, n_sub, rounds=3 if quick else 9, arch=arch)
+                add({"row": "stencil", **r})
+    import lloyd_bench
+
+    _init("f32", arch)
+    side = 512 if quick else 2048
+    for n_r in ((4, 64, 1024) if quick else (4, 64, 1024, 16384)):
+        add({"row": "lloyd", **lloyd_bench.measure_lloyd(side, n_r, "f32", arch=arch)})
+    if not quick:
+        _init("f32", arch)
+        add(measure_control_step())
+    import render_bench
+
+    _init("f64", arch)
+    for r in render_bench.measure_render():
+        add({"row": "render", **r})
+    import batch_bench
+
+    _init("f64", arch)
+    for r in batch_bench.measure_batch((1, 16) if quick else (1, 16, 256, 4096), arch=arch):
+        add({"row": "batch", **r})
+    for r in rows:
+        r.setdefault("arch", env["arch"])
+    return [{"row": "environment", **env}] + rows
+
+
+def line(r: dict) -> str:
+    k = r["row"]
+    if k == "paper":
+        return (f"paper 31x31, {r['steps']} steps: {1e3 * r['taichi_s']:.2f} ms after compile "
+                f"({r['compile_s']:.2f} s compile); NumPy reference {1e3 * r['numpy_reference_s']:.0f} ms "
+                f"-> {r['speedup_vs_numpy']:.0f}x")
+    if k == "startup":
+        return f"start-up of `taichi-mas run` (paper): empty cache {r['cold_s']:.2f} s, warm cache {r['warm_s']:.2f} s"
+    if k == "stencil":
+        g = lambda key: r.get(key + "_nodes_per_s", float("nan")) / 1e9  # noqa: E731
+        blocked = (f", blocked {g('blocked'):.2f} ({r['blocked_vs_copy']:.2f}x copy)"
+                   if r.get("blocked_vs_copy") else "")
+        return (f"stencil {r['n']}^2 {r['precision']} {r['n_sub']} substep(s): fast {g('fast'):.2f} G node-updates/s "
+                f"= {r['fast_vs_copy']:.2f}x copy ({g('copy'):.2f}), {r['fast_vs_numpy']:.1f}x NumPy "
+                f"({g('numpy'):.3f}){blocked}")
+    if k == "lloyd":
+        return (f"lloyd {r['n_sensors']} sensors, {r['n_robots']} robots: {1e3 * r['taichi_s']:.1f} ms "
+                f"(cKDTree+bincount {1e3 * r['kdtree_s']:.1f} ms -> {r['speedup_vs_kdtree']:.1f}x"
+                + (f"; brute force {1e3 * r['brute_s']:.0f} ms" if r.get("brute_s") else "") + ")")
+    if k == "control_step":
+        return (f"control step of {r['config']} ({r['nodes']} nodes, {r['n_robots']} robots, {r['n_sensors']} "
+                f"sensors, {r['substeps']} substeps): {1e3 * r['s_per_step']:.0f} ms/step; "
+                f"{r['bytes_per_node']:.1f} bytes/node")
+    if k == "render":
+        return (f"render {r['width']}x{r['height']}: {r['draw_ms']:.1f} ms/frame draw, {r['quantise_ms']:.1f} ms "
+                f"GIF quantise")
+    if k == "batch":
+        return (f"batch B={r['B']}: {r['batch_steps_per_s']:.3g} scenario-steps/s vs one by one "
+                f"{r['one_by_one_steps_per_s']:.3g} -> {r['speedup']:.1f}x")
+    return json.dumps(r)
+
+
+def main(quick: bool = False, out: Path = Path("benchmarks/results.json"), arch: str | None = None) -> int:
+    rows = run(quick, arch)
+    out = Path(out)
+    out.parent.mkdir(parents=True, exist_ok=True)
+    out.write_text(json.dumps(rows, indent=2) + "\n")
+    print(f"wrote {out}")
+    return 0

@@ -85,14 +85,15 @@ def measure_startup() -> dict:
     return {"row": "startup", **out}
 
 
-def measure_control_step(n_steps: int = 10, config_name: str = "large_4096.toml", precision: str = "f32") -> dict:
+def measure_control_step(n_steps: int = 10, config_name: str = "large_4096.toml", precision: str = "f32",
+                         fuse_substeps: int = 1) -> dict:
     import numpy as np
     import taichi as ti
 
     from . import config
     from .simulation import Simulation
 
-    sc = config.load(ROOT / "configs" / config_name, ["robots.t_react=0"])
+    sc = config.load(ROOT / "configs" / config_name, ["robots.t_react=0", f"run.fuse_substeps={fuse_substeps}"])
     t0 = time.perf_counter()
     sim = Simulation(sc)
     sim.advance(1)  # compile + the first cell update
@@ -106,6 +107,7 @@ def measure_control_step(n_steps: int = 10, config_name: str = "large_4096.toml"
                  for f in vars(st).values() if isinstance(f, ti.Field))
     nodes = sc.grid.nx * sc.grid.ny
     return {"row": "control_step", "config": config_name, "precision": precision, "nodes": nodes,
+            "fuse_substeps": fuse_substeps,
             "n_robots": sc.n_robots, "n_sensors": sim.shape.n_sensors, "substeps": sc.substeps,
             "period_steps": sc.period_steps, "s_per_step": per, "warmup_s": warm,
             "bytes_per_node": nbytes / nodes, "field_bytes": nbytes}
@@ -149,7 +151,8 @@ def run(quick: bool, arch: str | None, log=print) -> list[dict]:
         add({"row": "lloyd", **lloyd_bench.measure_lloyd(side, n_r, "f32", arch=arch)})
     if not quick:
         _init("f32", arch)
-        add(measure_control_step())
+        add(measure_control_step(fuse_substeps=1))
+        add(measure_control_step(fuse_substeps=8))
     import render_bench
 
     _init("f64", arch)
@@ -186,7 +189,8 @@ def line(r: dict) -> str:
                 + (f"; brute force {1e3 * r['brute_s']:.0f} ms" if r.get("brute_s") else "") + ")")
     if k == "control_step":
         return (f"control step of {r['config']} ({r['nodes']} nodes, {r['n_robots']} robots, {r['n_sensors']} "
-                f"sensors, {r['substeps']} substeps): {1e3 * r['s_per_step']:.0f} ms/step; "
+                f"sensors, {r['substeps']} substeps, fused {r.get('fuse_substeps', 1)} per pass): "
+                f"{1e3 * r['s_per_step']:.0f} ms/step; "
                 f"{r['bytes_per_node']:.1f} bytes/node")
     if k == "render":
         return (f"render {r['width']}x{r['height']}: {r['draw_ms']:.1f} ms/frame draw, {r['quantise_ms']:.1f} ms "

@@ -154,6 +154,8 @@ class Render:
 class Run:
     engine: str = "auto"  # "auto" | "fused" (one kernel runs many steps) | "parallel" (parallel per node)
     chunk_steps: int = 0  # control steps per kernel launch / tracker check; 0 = automatic
+    fuse_substeps: int = 1  # large grids: substeps fused per pass over memory (temporal blocking), 1..16;
+    # 1 (one pass per substep) was faster on this 2-core machine with both cores free (README, Performance)
     seed: int = 0  # Taichi's random seed
 
 
@@ -535,6 +537,8 @@ def validate(sc: Scenario) -> None:
     if not 2 <= rd.palette_colors <= 256:
         raise ConfigError(f"{s}: render.palette_colors must be in 2..256")
     _choice(s, "run.engine", sc.run.engine, CHOICES["run.engine"])
+    if not 1 <= sc.run.fuse_substeps <= 16:
+        raise ConfigError(f"{s}: run.fuse_substeps = {sc.run.fuse_substeps} must be in 1..16")
     if sc.run.chunk_steps < 0:
         raise ConfigError(f"{s}: run.chunk_steps must be >= 0 (0 = automatic)")
 

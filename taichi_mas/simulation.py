@@ -235,6 +235,7 @@ class Simulation:
         self.chunk_steps = max(1, chunk_steps)
         self.shape = batch_shape(self.scenarios, self.chunk_steps)
         self.st = State.get(self.shape)
+        self.st.fuse_substeps = base.run.fuse_substeps
         self.sensor_positions = sensor_positions(base)
         self.compile_time_s = 0.0
         self._compiled = False

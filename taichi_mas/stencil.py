@@ -563,8 +563,8 @@ def advance_field(st, p: int, t0: float, n_sub: int, dt_s: float, max_fused: int
                   strip_rows: int | None = None) -> None:
     """Advance rho by n_sub substeps from parity p at time t0 (see the module doc).
 
-    max_fused: substeps per pass; None picks K_MAX where blocking pays
-    (:func:`blocking_pays`) and 1 (one substep per pass) elsewhere.
+    max_fused: substeps per pass; None takes the scenario's run.fuse_substeps
+    (default 1, one substep per pass) where blocking can pay (:func:`blocking_pays`).
     strip_rows: rows per strip of a fused pass (None: :func:`default_strip_rows`).
     With Taichi's bounds checks on, the plain path (the flat row view would
     trip them).
@@ -574,7 +574,10 @@ def advance_field(st, p: int, t0: float, n_sub: int, dt_s: float, max_fused: int
             engine.substep_parallel(st, (p + sub) % 2, t0 + sub * dt_s)
         return
     if max_fused is None:
-        max_fused = K_MAX if blocking_pays(st, n_sub) else 1
+        # run.fuse_substeps (Simulation sets st.fuse_substeps); blocking only
+        # where it can pay at all
+        want = getattr(st, "fuse_substeps", 1)
+        max_fused = min(want, K_MAX) if want > 1 and blocking_pays(st, n_sub) else 1
     if max_fused > 1 and n_sub > 1:
         advance_blocked(st, p, t0, n_sub, dt_s, max_fused, strip_rows)
         return

@@ -476,54 +476,7 @@ def gabriel_robot(st: ti.template(), bn: ti.template(), b, i):
         reach = ti.min(Rr, _padded(ti.f64(SQRT2) * octant.max(), bn.pad[b]))
     n_nb = ti.min(n_nb, st.max_neighbours)
     st.n_neighbour[b, i] = n_nb
-    _clip_cell(st, b, i, pi, n_nb)
-
-
-@ti.func
-def _clip_cell(st: ti.template(), b, i, pi, n_nb):
-    """The cell polygon and radius: the arithmetic of cells.gabriel_robot."""
-    Lx = st.P[b, I.LX]
-    Ly = st.P[b, I.LY]
-    src = 0
-    st.poly[b, i, 0, 0, 0] = 0.0
-    st.poly[b, i, 0, 0, 1] = 0.0
-    st.poly[b, i, 0, 1, 0] = Lx
-    st.poly[b, i, 0, 1, 1] = 0.0
-    st.poly[b, i, 0, 2, 0] = Lx
-    st.poly[b, i, 0, 2, 1] = Ly
-    st.poly[b, i, 0, 3, 0] = 0.0
-    st.poly[b, i, 0, 3, 1] = Ly
-    nv = 4
-    for a in range(n_nb):
-        pj = cells.robot_p(st, b, st.neighbour[b, i, a])
-        m = 0.5 * (pi + pj)
-        d = pj - pi
-        dst = 1 - src
-        out = 0
-        for v in range(nv):
-            va = vec2(st.poly[b, i, src, v, 0], st.poly[b, i, src, v, 1])
-            w = (v + 1) % nv
-            vb = vec2(st.poly[b, i, src, w, 0], st.poly[b, i, src, w, 1])
-            da = (va - m).dot(d)
-            db = (vb - m).dot(d)
-            if da <= 0.0:
-                st.poly[b, i, dst, out, 0] = va[0]
-                st.poly[b, i, dst, out, 1] = va[1]
-                out += 1
-            if (da <= 0.0) != (db <= 0.0):
-                x = va + (da / (da - db)) * (vb - va)
-                st.poly[b, i, dst, out, 0] = x[0]
-                st.poly[b, i, dst, out, 1] = x[1]
-                out += 1
-        nv = out
-        src = dst
-    r2 = ti.f64(0.0)
-    for v in range(nv):
-        r2 = ti.max(r2, (vec2(st.poly[b, i, src, v, 0], st.poly[b, i, src, v, 1]) - pi).norm_sqr())
-    st.cell_radius[b, i] = ti.sqrt(r2)
-    st.n_vertex[b, i] = nv
-    st.poly_side[b, i] = src
-
+    cells.clip_cell(st, b, i, pi, n_nb)
 
 
 @ti.func

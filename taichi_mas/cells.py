@@ -147,30 +147,10 @@ def finish_centroid(st: ti.template(), b, r):
 # --- Gabriel-graph cells (paper Sec. IV-A) --------------------------------------
 
 @ti.func
-def gabriel_robot(st: ti.template(), b, i):
-    """Neighbours of robot i and its cell radius r_i (polygon clipping)."""
-    pi = robot_p(st, b, i)
-    R2 = st.comm_radius[b, i] * st.comm_radius[b, i]
-    n_nb = 0
-    for j in range(st.n_robots):
-        pj = robot_p(st, b, j)
-        if j != i and (pj - pi).norm_sqr() <= R2:
-            m = 0.5 * (pi + pj)
-            rad2 = 0.25 * (pj - pi).norm_sqr()
-            empty = True
-            for k in range(st.n_robots):
-                pk = robot_p(st, b, k)
-                if k != i and k != j and (pk - pi).norm_sqr() <= R2 and (pk - m).norm_sqr() < rad2:
-                    empty = False
-            if empty:
-                if n_nb < st.max_neighbours:
-                    st.neighbour[b, i, n_nb] = j
-                else:
-                    st.overflow[b] |= 1
-                n_nb += 1
-    n_nb = ti.min(n_nb, st.max_neighbours)
-    st.n_neighbour[b, i] = n_nb
-    # the cell: the domain rectangle clipped by each bisector half-plane
+def clip_cell(st: ti.template(), b, i, pi, n_nb):
+    """Robot i's cell: the domain rectangle clipped by the bisector
+    half-plane towards each of its n_nb neighbours (Sutherland-Hodgman on
+    st.poly), and r_i, the largest distance from p_i to a vertex."""
     Lx = st.P[b, I.LX]
     Ly = st.P[b, I.LY]
     src = 0
@@ -212,6 +192,33 @@ def gabriel_robot(st: ti.template(), b, i):
     st.cell_radius[b, i] = ti.sqrt(r2)
     st.n_vertex[b, i] = nv
     st.poly_side[b, i] = src
+
+
+@ti.func
+def gabriel_robot(st: ti.template(), b, i):
+    """Neighbours of robot i and its cell radius r_i (polygon clipping)."""
+    pi = robot_p(st, b, i)
+    R2 = st.comm_radius[b, i] * st.comm_radius[b, i]
+    n_nb = 0
+    for j in range(st.n_robots):
+        pj = robot_p(st, b, j)
+        if j != i and (pj - pi).norm_sqr() <= R2:
+            m = 0.5 * (pi + pj)
+            rad2 = 0.25 * (pj - pi).norm_sqr()
+            empty = True
+            for k in range(st.n_robots):
+                pk = robot_p(st, b, k)
+                if k != i and k != j and (pk - pi).norm_sqr() <= R2 and (pk - m).norm_sqr() < rad2:
+                    empty = False
+            if empty:
+                if n_nb < st.max_neighbours:
+                    st.neighbour[b, i, n_nb] = j
+                else:
+                    st.overflow[b] |= 1
+                n_nb += 1
+    n_nb = ti.min(n_nb, st.max_neighbours)
+    st.n_neighbour[b, i] = n_nb
+    clip_cell(st, b, i, pi, n_nb)
 
 
 @ti.func

@@ -121,6 +121,18 @@ def trapezoid_weight(i, j, nx, ny):
 
 
 @ti.func
+def splat_cell(hx, hy, x, y, nx, ny):
+    """The grid cell (i0, j0) holding (x, y) and the fractions (tx, ty) in it."""
+    fx = x / hx
+    fy = y / hy
+    i0 = ti.min(ti.max(ti.cast(ti.floor(fx), ti.i32), 0), nx - 2)
+    j0 = ti.min(ti.max(ti.cast(ti.floor(fy), ti.i32), 0), ny - 2)
+    tx = ti.min(ti.max(fx - i0, 0.0), 1.0)
+    ty = ti.min(ti.max(fy - j0, 0.0), 1.0)
+    return i0, j0, tx, ty
+
+
+@ti.func
 def splat(rho: ti.template(), P: ti.template(), IP: ti.template(), b, q, x, y, amount):
     """Add `amount` of mass at (x, y) to rho[b, q]: bilinear shares / (w hx hy)."""
     real = rho.dtype
@@ -128,12 +140,7 @@ def splat(rho: ti.template(), P: ti.template(), IP: ti.template(), b, q, x, y, a
     ny = ti.static(rho.shape[3])
     hx = P[b, I.HX]
     hy = P[b, I.HY]
-    fx = x / hx
-    fy = y / hy
-    i0 = ti.min(ti.max(ti.cast(ti.floor(fx), ti.i32), 0), nx - 2)
-    j0 = ti.min(ti.max(ti.cast(ti.floor(fy), ti.i32), 0), ny - 2)
-    tx = ti.min(ti.max(fx - i0, 0.0), 1.0)
-    ty = ti.min(ti.max(fy - j0, 0.0), 1.0)
+    i0, j0, tx, ty = splat_cell(hx, hy, x, y, nx, ny)
     for c in range(4):
         di = c // 2
         dj = c % 2

@@ -350,12 +350,7 @@ def push_splat(st: ti.template(), bl: ti.template(), b, s, x, y, amount):
     ny = ti.static(st.ny)
     hx = st.P[b, I.HX]
     hy = st.P[b, I.HY]
-    fx = x / hx
-    fy = y / hy
-    i0 = ti.min(ti.max(ti.cast(ti.floor(fx), ti.i32), 0), nx - 2)
-    j0 = ti.min(ti.max(ti.cast(ti.floor(fy), ti.i32), 0), ny - 2)
-    tx = ti.min(ti.max(fx - i0, 0.0), 1.0)
-    ty = ti.min(ti.max(fy - j0, 0.0), 1.0)
+    i0, j0, tx, ty = diffusion.splat_cell(hx, hy, x, y, nx, ny)
     for c in range(4):
         di = c // 2
         dj = c % 2

@@ -159,7 +159,10 @@ def report_markdown(table: list[dict], sc: Scenario, runs: dict, wall: dict) -> 
         s = res.summary
         lines.append(f"| {k} | {100 * s['final_over_peak']:.1f} % | {s['t_peak']:.3f} | "
                      f"{100 * s['safe_fraction_at'].get('5', float('nan')):.1f} % | {1e3 * wall[k]:.1f} ms |")
-    lines += ["", f"Arch: {runs['cvt'].summary['arch']} ({runs['cvt'].summary['precision']}), "
+    lines += ["", "Stepping wall time is the time in kernels and row copies, compile excluded; a run that",
+              "writes the animation stops every `render.stride` steps for a frame, so it is cut into more",
+              "launches (the bare paper run is timed by `taichi-mas bench`).", "",
+              f"Arch: {runs['cvt'].summary['arch']} ({runs['cvt'].summary['precision']}), "
               f"{runs['cvt'].summary['device']}.", ""]
     return "\n".join(lines)
 

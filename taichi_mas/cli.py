@@ -37,7 +37,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("config")
     p.add_argument("--set", dest="overrides", action="append", default=[], metavar="KEY=VALUE")
 
-    p = sub.add_parser("paper", help="reproduce the paper: three modes, figures, report.md")
+    p = sub.add_parser("paper", help="reproduce the paper: four runs (cvt, uniform, uncontrolled, cvt without the obstacle), figures, report.md")
     p.add_argument("--config", default=str(PAPER_CONFIG))
     p.add_argument("--out", default="renders/paper_icma05")
     p.add_argument("--no-render", action="store_true", help="skip the animation and figures")
@@ -69,6 +69,9 @@ def build_parser() -> argparse.ArgumentParser:
 def main(argv=None) -> int:
     args = build_parser().parse_args(argv)
     logging.basicConfig(level=logging.WARNING, format="%(levelname)s: %(message)s")
+    import warnings
+
+    warnings.formatwarning = lambda msg, cat, *a, **k: f"warning: {msg}\n"  # one line, no source echo
     try:
         return _dispatch(args)
     except cfg.ConfigError as e:

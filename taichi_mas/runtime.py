@@ -50,7 +50,10 @@ def init(arch: str | None = None, precision: str = "f64", seed: int = 0,
     choice is a no-op; with another choice Taichi is reset.
     """
     global _current
-    arch = arch or os.environ.get("TI_ARCH") or "cpu"
+    env = os.environ.pop("TI_ARCH", None)  # Taichi reads TI_ARCH too, and knows no "cpu" or "gpu"
+    if env is not None:
+        env = {"x64": "cpu", "arm64": "cpu"}.get(env, env)
+    arch = arch or env or "cpu"
     if arch not in ARCHES:
         raise ValueError(f"--arch {arch!r} is not one of {', '.join(ARCHES)}")
     if precision not in PRECISIONS:
@@ -71,17 +74,28 @@ def init(arch: str | None = None, precision: str = "f64", seed: int = 0,
     fp = ti.f64 if precision == "f64" else ti.f32
     kw = dict(default_fp=fp, default_ip=ti.i32, random_seed=seed,
               offline_cache=offline_cache, log_level=ti.WARN if quiet else ti.INFO)
-    target = {"cpu": ti.cpu, "gpu": ti.gpu, "cuda": ti.cuda, "vulkan": ti.vulkan}[arch]
+    if arch == "gpu":
+        # Taichi 1.7's own ti.gpu probe segfaults where libcuda is missing;
+        # pick the backend whose driver library is there, else the CPU
+        arch_t = "cuda" if _has_library("cuda") else "vulkan" if _has_library("vulkan") else "cpu"
+    else:
+        arch_t = arch
+    target = {"cpu": ti.cpu, "cuda": ti.cuda, "vulkan": ti.vulkan}[arch_t]
     ti.init(arch=target, **kw)
     actual = _arch_name(ti.lang.impl.current_cfg().arch)
     if arch != "cpu" and actual in ("x64", "arm64"):
-        msg = f"--arch {arch}: no GPU backend could start here; running on the CPU ({actual})"
-        warnings.warn(msg, RuntimeWarning, stacklevel=2)
-        log.warning(msg)
+        warnings.warn(f"--arch {arch}: no GPU backend could start here; running on the CPU ({actual})",
+                      RuntimeWarning, stacklevel=2)
     _current = Runtime(arch=actual, requested_arch=arch, precision=precision, seed=seed,
                        device=_device_name(actual))
     log.info("taichi initialised: %s", _current)
     return _current
+
+
+def _has_library(name: str) -> bool:
+    import ctypes.util
+
+    return ctypes.util.find_library(name) is not None
 
 
 def _arch_name(a) -> str:

@@ -95,3 +95,27 @@ def test_cli_check_and_errors(tmp_path):
     bad = subprocess.run(exe + ["check", PAPER, "--set", "robots.k_pp=1"], capture_output=True, text=True)
     assert bad.returncode == 2
     assert "did you mean 'robots.k_p'" in bad.stderr and "Traceback" not in bad.stderr
+
+
+@pytest.mark.parametrize("how", [["--arch", "gpu"], ["TI_ARCH=cpu"], ["TI_ARCH=x64"]])
+def test_arch_choice_never_crashes(tmp_path, how):
+    # --arch gpu falls back to the CPU with one warning where no GPU driver is
+    # found (Taichi's own ti.gpu probe segfaults there); TI_ARCH takes our
+    # names and Taichi's, and is not left for Taichi to misread
+    import os
+
+    env = dict(os.environ)
+    args = []
+    for h in how:
+        if h.startswith("TI_ARCH="):
+            env["TI_ARCH"] = h.split("=", 1)[1]
+        else:
+            args.append(h)
+    cmd = [sys.executable, "-m", "taichi_mas.cli", "run", PAPER, "--set", "time.T=0.01", "--no-render",
+           "--quiet", "--out", str(tmp_path)] + args
+    r = subprocess.run(cmd, capture_output=True, text=True, env=env)
+    assert r.returncode == 0, r.stderr[-2000:]
+    from taichi_mas.runtime import _has_library
+
+    if "gpu" in how and not (_has_library("cuda") or _has_library("vulkan")):
+        assert r.stderr.count("running on the CPU") == 1

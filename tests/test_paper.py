@@ -1,7 +1,7 @@
 """The paper scenario end to end: the claims table and regression values.
 
 Regression values are this implementation's own (`taichi-mas paper`, f64,
-cpu, 2026-12-12); what they must match in the paper is checked by the claims
+cpu, 2026-12-13 UTC); what they must match in the paper is checked by the claims
 table. Tolerances: the safe fractions are counts of 841 sensors, exact unless
 a reading sits within round-off of a threshold, so they get half a sensor
 (0.5/841); the sums and distances get 1e-6 relative, far above the 1e-14

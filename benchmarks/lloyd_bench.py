@@ -33,18 +33,7 @@ BRUTE_MAX_WORK = 2 ** 32  # sensors x robots above which the brute force is skip
 def _runtime(precision: str, arch: str | None):
     from taichi_mas import runtime
 
-    try:
-        rt = runtime.current()
-    except RuntimeError:
-        rt = None
-    if rt is None or rt.precision != precision or (arch and arch != rt.requested_arch):
-        from taichi_mas import binning, simulation
-
-        # a new runtime drops every field: the cached States and their binnings go too
-        simulation._STATE_CACHE.clear()
-        binning._BINNERS.clear()
-        rt = runtime.init(arch or (rt.requested_arch if rt else None), precision, rt.seed if rt else 0)
-    return rt
+    return runtime.ensure(precision, arch)
 
 
 def _problem(n_side: int, n_robots: int, seed: int = 0):

@@ -35,22 +35,10 @@ import numpy as np
 MATRIX = [(1024, "f32", (1, 4, 16)), (4096, "f32", (1, 4, 16)), (4096, "f64", (1, 16))]
 
 
-def _runtime(precision: str, arch: str | None = None):
-    """The current runtime if it has this precision, else a fresh one.
+def _runtime(precision: str, arch: str | None):
+    from taichi_mas import runtime
 
-    A re-init resets Taichi, so the cached States die with it: the cache is
-    cleared too.
-    """
-    from taichi_mas import runtime, simulation
-
-    try:
-        rt = runtime.current()
-    except RuntimeError:
-        rt = None
-    if rt is None or rt.precision != precision or (arch and arch != rt.requested_arch):
-        simulation._STATE_CACHE.clear()
-        rt = runtime.init(arch or (rt.requested_arch if rt else None), precision, rt.seed if rt else 0)
-    return rt
+    return runtime.ensure(precision, arch)
 
 
 def scenario(n: int, n_sub: int):

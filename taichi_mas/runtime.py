@@ -35,6 +35,15 @@ def current() -> Runtime:
     return _current
 
 
+def ensure(precision: str, arch: str | None = None) -> Runtime:
+    """The current runtime if it has this precision (and arch, when given);
+    else a new one (which drops every field: the caches are cleared in init)."""
+    rt = _current
+    if rt is None or rt.precision != precision or (arch and arch != rt.requested_arch):
+        rt = init(arch or (rt.requested_arch if rt else None), precision, rt.seed if rt else 0)
+    return rt
+
+
 def real_dtype():
     import taichi as ti
 

@@ -133,6 +133,21 @@ def splat_cell(hx, hy, x, y, nx, ny):
 
 
 @ti.func
+def splat_share(P: ti.template(), IP: ti.template(), b, i0, j0, tx, ty, c, nx, ny):
+    """Corner c (0..3) of the splat cell: its node, bilinear weight and
+    trapezoid area, and whether it takes a share (non-zero weight, not a
+    Dirichlet node). Both field paths splat through this."""
+    di = c // 2
+    dj = c % 2
+    wgt = (tx if di == 1 else 1.0 - tx) * (ty if dj == 1 else 1.0 - ty)
+    ii = i0 + di
+    jj = j0 + dj
+    fixed, _ = fixed_value(P, IP, b, ii, jj, nx, ny)
+    area = trapezoid_weight(ii, jj, nx, ny) * P[b, I.HX] * P[b, I.HY]
+    return ii, jj, wgt, area, wgt != 0.0 and not fixed
+
+
+@ti.func
 def splat(rho: ti.template(), P: ti.template(), IP: ti.template(), b, q, x, y, amount):
     """Add `amount` of mass at (x, y) to rho[b, q]: bilinear shares / (w hx hy)."""
     real = rho.dtype
@@ -142,14 +157,8 @@ def splat(rho: ti.template(), P: ti.template(), IP: ti.template(), b, q, x, y, a
     hy = P[b, I.HY]
     i0, j0, tx, ty = splat_cell(hx, hy, x, y, nx, ny)
     for c in range(4):
-        di = c // 2
-        dj = c % 2
-        wgt = (tx if di == 1 else 1.0 - tx) * (ty if dj == 1 else 1.0 - ty)
-        ii = i0 + di
-        jj = j0 + dj
-        fixed, _ = fixed_value(P, IP, b, ii, jj, nx, ny)
-        if wgt != 0.0 and not fixed:
-            area = trapezoid_weight(ii, jj, nx, ny) * hx * hy
+        ii, jj, wgt, area, ok = splat_share(P, IP, b, i0, j0, tx, ty, c, nx, ny)
+        if ok:
             rho[b, q, ii, jj] += ti.cast(amount * wgt / area, real)
 
 

@@ -350,8 +350,8 @@ def copy_rows(st: ti.template(), out: ti.types.ndarray(), m: ti.i32):
 
 @ti.func
 def _load(f: ti.template(), a: ti.template()):
-    for I in ti.grouped(f):
-        f[I] = a[I]
+    for idx in ti.grouped(f):
+        f[idx] = a[idx]
 
 
 @ti.kernel
@@ -376,15 +376,15 @@ def upload(st: ti.template(), P: ti.types.ndarray(), IP: ti.types.ndarray(), rho
     _load(st.sensor_t, sensor_t)
     _load(st.pos, pos)
     _load(st.comm_radius, comm)
-    for I in ti.grouped(st.vel):
-        st.vel[I] = 0.0
+    for idx in ti.grouped(st.vel):
+        st.vel[idx] = 0.0
     for b in range(st.B):
         st.overlap[b] = 0.0
         st.overflow[b] = 0
-    for I in ti.grouped(st.block_acc):
-        st.block_acc[I] = 0.0
-    for I in ti.grouped(st.series):
-        st.series[I] = 0.0
+    for idx in ti.grouped(st.block_acc):
+        st.block_acc[idx] = 0.0
+    for idx in ti.grouped(st.series):
+        st.series[idx] = 0.0
 
 
 @ti.kernel

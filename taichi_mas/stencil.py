@@ -352,14 +352,8 @@ def push_splat(st: ti.template(), bl: ti.template(), b, s, x, y, amount):
     hy = st.P[b, I.HY]
     i0, j0, tx, ty = diffusion.splat_cell(hx, hy, x, y, nx, ny)
     for c in range(4):
-        di = c // 2
-        dj = c % 2
-        wgt = (tx if di == 1 else 1.0 - tx) * (ty if dj == 1 else 1.0 - ty)
-        ii = i0 + di
-        jj = j0 + dj
-        fixed, _ = diffusion.fixed_value(st.P, st.IP, b, ii, jj, nx, ny)
-        if wgt != 0.0 and not fixed:
-            area = diffusion.trapezoid_weight(ii, jj, nx, ny) * hx * hy
+        ii, jj, wgt, area, ok = diffusion.splat_share(st.P, st.IP, b, i0, j0, tx, ty, c, nx, ny)
+        if ok:
             e = bl.n_entries[b]
             key = ii * K_MAX + s
             bl.e_key[b, e] = key

@@ -12,7 +12,6 @@ steps, so a tracker never forces a launch per step.
 
 from __future__ import annotations
 
-import math
 import sys
 import time
 
@@ -159,4 +158,4 @@ def default_trackers(sim, quiet: bool = False, label: str = "run"):
             NaNCheck(interval=max(1, min(sim.n_total, 500)))]
 
 
-__all__ = ["Tracker", "Progress", "NaNCheck", "Diverged", "Snapshots", "capture", "default_trackers", "math"]
+__all__ = ["Tracker", "Progress", "NaNCheck", "Diverged", "Snapshots", "capture", "default_trackers"]

@@ -408,6 +408,66 @@ def ring_row(t, s, i):
     return (t * K_MAX + s) * RING + i % RING
 
 
+@ti.func
+def sweep_strip(st: ti.template(), bl: ti.template(), t, src, dst, k, in_place):
+    """Strip t of a fused pass: the skewed wavefront over its rows and halos."""
+    nx = ti.static(st.nx)
+    H = ti.static(bl.strip)
+    NS = ti.static(bl.n_strips)
+    b = t // NS
+    r0 = (t % NS) * H
+    r1 = ti.min(nx, r0 + H)
+    lo0 = ti.max(0, r0 - k)
+    hi0 = ti.min(nx, r1 + k)
+    # step m: level s computes the pair of rows 2(m - s), 2(m - s) + 1
+    # from rows 2(m - s) - 1 .. 2(m - s) + 2 of level s - 1, the last two
+    # of which level s - 1 computed earlier in the same step
+    for m in range(lo0 // 2, (hi0 + 1) // 2 + k):
+        for s in range(k + 1):
+            i = 2 * (m - s)
+            lo = ti.max(0, r0 - (k - s))
+            hi = ti.min(nx, r1 + (k - s))
+            if s == 0:
+                for r in range(ti.max(i, lo), ti.min(i + 2, hi)):
+                    if in_place and r < r0:
+                        copy_row(bl.halo, t * 2 * K_MAX + r - (r0 - k), bl.ring, ring_row(t, 0, r))
+                    elif in_place and r >= r1:
+                        copy_row(bl.halo, t * 2 * K_MAX + K_MAX + r - r1, bl.ring, ring_row(t, 0, r))
+                    else:
+                        copy_row(st.rho, flat_row(nx, b, src, r), bl.ring, ring_row(t, 0, r))
+            elif lo <= i and i + 2 <= hi and is_inner_pair(i, nx):
+                ra = ring_row(t, s - 1, i - 1)
+                rb = ring_row(t, s - 1, i)
+                rc = ring_row(t, s - 1, i + 1)
+                rd = ring_row(t, s - 1, i + 2)
+                if s == k:
+                    ob = flat_row(nx, b, dst, i)
+                    update_pair(bl.ring, ra, rb, rc, rd, st.rho, ob, ob + 1, st.P, st.IP, b)
+                    add_splats(bl, st.rho, ob, b, i, s - 1)
+                    add_splats(bl, st.rho, ob + 1, b, i + 1, s - 1)
+                else:
+                    ob = ring_row(t, s, i)
+                    oc = ring_row(t, s, i + 1)
+                    update_pair(bl.ring, ra, rb, rc, rd, bl.ring, ob, oc, st.P, st.IP, b)
+                    add_splats(bl, bl.ring, ob, b, i, s - 1)
+                    add_splats(bl, bl.ring, oc, b, i + 1, s - 1)
+            else:
+                # a pair cut by the strip's valid range or holding an edge row
+                for r in range(ti.max(i, lo), ti.min(i + 2, hi)):
+                    im, ip = neighbours(r, nx)
+                    rm = ring_row(t, s - 1, im)
+                    rc = ring_row(t, s - 1, r)
+                    rp = ring_row(t, s - 1, ip)
+                    if s == k:
+                        out = flat_row(nx, b, dst, r)
+                        update_row(bl.ring, rm, rc, rp, st.rho, out, st.P, st.IP, b, r, nx)
+                        add_splats(bl, st.rho, out, b, r, s - 1)
+                    else:
+                        out = ring_row(t, s, r)
+                        update_row(bl.ring, rm, rc, rp, bl.ring, out, st.P, st.IP, b, r, nx)
+                        add_splats(bl, bl.ring, out, b, r, s - 1)
+
+
 @ti.kernel
 def fused_pass(st: ti.template(), bl: ti.template(), src: ti.i32, dst: ti.i32, k: ti.i32,
                times: ti.types.vector(K_MAX, ti.f64)):
@@ -431,60 +491,12 @@ def fused_pass(st: ti.template(), bl: ti.template(), src: ti.i32, dst: ti.i32, k
     ti.loop_config(serialize=True)
     for b in range(st.B):
         build_splats(st, bl, b, k, times)
-    ti.loop_config(block_dim=1)
-    for t in range(bl.n_tasks):
-        b = t // NS
-        r0 = (t % NS) * H
-        r1 = ti.min(nx, r0 + H)
-        lo0 = ti.max(0, r0 - k)
-        hi0 = ti.min(nx, r1 + k)
-        # step m: level s computes the pair of rows 2(m - s), 2(m - s) + 1
-        # from rows 2(m - s) - 1 .. 2(m - s) + 2 of level s - 1, the last two
-        # of which level s - 1 computed earlier in the same step
-        for m in range(lo0 // 2, (hi0 + 1) // 2 + k):
-            for s in range(k + 1):
-                i = 2 * (m - s)
-                lo = ti.max(0, r0 - (k - s))
-                hi = ti.min(nx, r1 + (k - s))
-                if s == 0:
-                    for r in range(ti.max(i, lo), ti.min(i + 2, hi)):
-                        if in_place and r < r0:
-                            copy_row(bl.halo, t * 2 * K_MAX + r - (r0 - k), bl.ring, ring_row(t, 0, r))
-                        elif in_place and r >= r1:
-                            copy_row(bl.halo, t * 2 * K_MAX + K_MAX + r - r1, bl.ring, ring_row(t, 0, r))
-                        else:
-                            copy_row(st.rho, flat_row(nx, b, src, r), bl.ring, ring_row(t, 0, r))
-                elif lo <= i and i + 2 <= hi and is_inner_pair(i, nx):
-                    ra = ring_row(t, s - 1, i - 1)
-                    rb = ring_row(t, s - 1, i)
-                    rc = ring_row(t, s - 1, i + 1)
-                    rd = ring_row(t, s - 1, i + 2)
-                    if s == k:
-                        ob = flat_row(nx, b, dst, i)
-                        update_pair(bl.ring, ra, rb, rc, rd, st.rho, ob, ob + 1, st.P, st.IP, b)
-                        add_splats(bl, st.rho, ob, b, i, s - 1)
-                        add_splats(bl, st.rho, ob + 1, b, i + 1, s - 1)
-                    else:
-                        ob = ring_row(t, s, i)
-                        oc = ring_row(t, s, i + 1)
-                        update_pair(bl.ring, ra, rb, rc, rd, bl.ring, ob, oc, st.P, st.IP, b)
-                        add_splats(bl, bl.ring, ob, b, i, s - 1)
-                        add_splats(bl, bl.ring, oc, b, i + 1, s - 1)
-                else:
-                    # a pair cut by the strip's valid range or holding an edge row
-                    for r in range(ti.max(i, lo), ti.min(i + 2, hi)):
-                        im, ip = neighbours(r, nx)
-                        rm = ring_row(t, s - 1, im)
-                        rc = ring_row(t, s - 1, r)
-                        rp = ring_row(t, s - 1, ip)
-                        if s == k:
-                            out = flat_row(nx, b, dst, r)
-                            update_row(bl.ring, rm, rc, rp, st.rho, out, st.P, st.IP, b, r, nx)
-                            add_splats(bl, st.rho, out, b, r, s - 1)
-                        else:
-                            out = ring_row(t, s, r)
-                            update_row(bl.ring, rm, rc, rp, bl.ring, out, st.P, st.IP, b, r, nx)
-                            add_splats(bl, bl.ring, out, b, r, s - 1)
+    # Taichi's CPU backend runs a range-for of a few hundred iterations or
+    # fewer on one thread (engine.SPREAD): each strip owns SPREAD iterations
+    # of which the first works, so that the strips share out over the cores
+    for it in range(bl.n_tasks * engine.SPREAD):
+        if it % engine.SPREAD == 0:
+            sweep_strip(st, bl, it // engine.SPREAD, src, dst, k, in_place)
 
 
 _BLOCKING: "weakref.WeakKeyDictionary" = weakref.WeakKeyDictionary()

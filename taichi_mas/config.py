@@ -154,8 +154,8 @@ class Render:
 class Run:
     engine: str = "auto"  # "auto" | "fused" (one kernel runs many steps) | "parallel" (parallel per node)
     chunk_steps: int = 0  # control steps per kernel launch / tracker check; 0 = automatic
-    fuse_substeps: int = 1  # large grids: substeps fused per pass over memory (temporal blocking), 1..16;
-    # 1 (one pass per substep) was faster on this 2-core machine with both cores free (README, Performance)
+    fuse_substeps: int = 16  # large grids on a CPU: at most this many substeps fused per pass over memory
+    # (temporal blocking), 1..16; 1 = one pass per substep. Fusing ran 1.8x faster at 4096^2 (README, Performance)
     seed: int = 0  # Taichi's random seed
 
 

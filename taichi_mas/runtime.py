@@ -81,7 +81,11 @@ def init(arch: str | None = None, precision: str = "f64", seed: int = 0,
         if binning is not None:
             binning._BINNERS.clear()
     fp = ti.f64 if precision == "f64" else ti.f32
-    kw = dict(default_fp=fp, default_ip=ti.i32, random_seed=seed,
+    # cfg_optimization: Taichi's own control-flow-graph passes (store forwarding,
+    # dead stores) before LLVM's, which does the same again. Off, the fused
+    # driver compiled in 1.9 s instead of 3.8 s and no row of `taichi-mas bench
+    # --quick` ran slower (paper 9.36 vs 9.22 ms, stencil and Lloyd within noise)
+    kw = dict(default_fp=fp, default_ip=ti.i32, random_seed=seed, cfg_optimization=False,
               offline_cache=offline_cache, log_level=ti.WARN if quiet else ti.INFO)
     if arch == "gpu":
         # Taichi 1.7's own ti.gpu probe segfaults where libcuda is missing;

@@ -59,6 +59,7 @@ TILE_SLOTS = 16  # list entries per tile with their own partial sums; longer lis
 SUP_SLOTS = 48  # entries of a cell's gathered list; longer ones make its tiles search the grid themselves
 MIN_TILES = 1024  # enough tiles to share out, even for a few robots
 TILE_BALANCE = 0.2
+COMBINE_PARTS = 4  # bands of tiles combined in parallel; fixed, so that the sums do not depend on the machine
 SENSORS_PER_TILE = 16  # fewer sensors per tile would make the lists cost more than they save
 REL = 1e-9  # relative margin on every bound (f64 round-off is ~1e-16)
 ABS = 1e-12  # absolute margin, in units of the largest coordinate
@@ -253,6 +254,7 @@ def _upper_from_grid(st: ti.template(), bn: ti.template(), b, ax, bx, ay, by):
     U = ti.f64(1e308)
     u = 0
     found = False
+    last = kmax
     for k in range(kmax + 1):
         for e in range(_ring_len(w, h, k)):
             i, j = _ring_cell(ilo, jlo, w, h, k, e)
@@ -267,6 +269,9 @@ def _upper_from_grid(st: ti.template(), bn: ti.template(), b, ax, bx, ay, by):
                         U = d
                         u = r
                         found = True
+        # one ring past the first robot: the best of about nine robots
+        # bounds the reach far tighter than the first one (the lists it
+        # prunes cost 4.8 -> ms at 16,384 robots)
         if found:
             break
     # none found (NaN positions): an empty list, and the sensors scan all robots
@@ -599,35 +604,10 @@ def _add_moments(st: ti.template(), bn: ti.template(), bt, k, r, m, mx, my, c):
 
 
 @ti.func
-def _tile_pass(st: ti.template(), bn: ti.template(), cs: ti.template(), b, t):
-    """Labels (and Gabriel cells) of tile t's sensors, and the tile's
-    partial masses, moments and counts per list position."""
-    bt = b * bn.n_tiles + t
-    lo = bn.cstart[bt]
-    n = bn.clen[bt]
-    glo = 0
-    gn = 0
-    n_acc = n  # the list whose positions index the partial sums
-    if ti.static(st.gabriel):
-        glo = bn.gstart[bt]
-        gn = bn.glen[bt]
-        n_acc = gn
-    for k in range(ti.min(TILE_SLOTS, n_acc)):
-        bn.tacc[bt, k, 0] = 0.0
-        bn.tacc[bt, k, 1] = 0.0
-        bn.tacc[bt, k, 2] = 0.0
-        bn.tcnt[bt, k] = 0
-    ax, bx, ay, by = _tile_box(bn, b, t)
-    n_over = 0
-    cur = -1
-    cur_k = -1
-    m = ti.f64(0.0)
-    mx = ti.f64(0.0)
-    my = ti.f64(0.0)
-    cnt = 0
-    # short lists (most) in registers, sorted by robot index: no load per
-    # candidate and sensor; entries past the list sort last and sit at
-    # 1e300, never nearer
+def _tile_regs(st: ti.template(), cs: ti.template(), b, lo, n):
+    """Short lists (most) in registers, sorted by robot index: no load per
+    candidate and sensor; entries past the list sort last and sit at
+    1e300, never nearer."""
     far = ti.f64(1e300)
     ri = ti.Vector([2147483647] * REG_SLOTS, dt=ti.i32)
     rk = ti.Vector([-1] * REG_SLOTS, dt=ti.i32)
@@ -643,64 +623,145 @@ def _tile_pass(st: ti.template(), bn: ti.template(), cs: ti.template(), b, t):
         ri, rk, px, py = _sort_regs(ri, rk, px, py, 4)
     elif n > 4 and n <= REG_SLOTS:
         ri, rk, px, py = _sort_regs(ri, rk, px, py, REG_SLOTS)
+    return ri, rk, px, py
+
+
+@ti.func
+def _label(st: ti.template(), cs: ti.template(), b, q, inside, lo, n, ri, rk, px, py, K: ti.template()):
+    """Sensor q's nearest robot and its list position (-1 off the list):
+    the unrolled register scan over K >= n entries (entries past the list
+    lose), K = 0: the list in memory; outside the tile's box or with no
+    list, every robot."""
+    r = 0
+    k = -1
+    if inside and n > 0:
+        if ti.static(K == 0):
+            r, k = _nearest_in(st, cs, b, q, lo, n)
+        else:
+            r, k = _nearest_reg(q, ri, rk, px, py, K)
+    else:
+        r = cells.nearest_robot(st, b, q)
+    return r, k
+
+
+@ti.func
+def _sensor(st: ti.template(), bn: ti.template(), b, e, ax, bx, ay, by):
+    """Sensor e of the tile order: its index, position, phi and whether it
+    lies in its tile's box."""
+    s = bn.sperm[e]
+    q = cells.sensor_q(st, s)
+    phi = ti.max(ti.cast(st.reading[b, s], ti.f64), 0.0)
+    inside = q[0] >= ax and q[0] <= bx and q[1] >= ay and q[1] <= by
+    return s, q, phi, inside
+
+
+@ti.func
+def _exact_sweep(st: ti.template(), bn: ti.template(), cs: ti.template(), b, t, bt, lo, n,
+                 ax, bx, ay, by, ri, rk, px, py, K: ti.template()):
+    """Labels of tile t's sensors; their masses, moments and counts per list
+    position. A run of sensors of one cell costs one slot update."""
+    cur = -1
+    cur_k = -1
+    m = ti.f64(0.0)
+    mx = ti.f64(0.0)
+    my = ti.f64(0.0)
+    cnt = 0
     for e in range(bn.sstart[t], bn.sstart[t + 1]):
-        s = bn.sperm[e]
-        q = cells.sensor_q(st, s)
-        phi = ti.max(ti.cast(st.reading[b, s], ti.f64), 0.0)
-        inside = q[0] >= ax and q[0] <= bx and q[1] >= ay and q[1] <= by
-        r = 0
-        k = -1
-        if inside and n > 0:
-            if n > REG_SLOTS:
-                r, k = _nearest_in(st, cs, b, q, lo, n)
-            # the shortest unrolled scan that covers the list (entries past it lose)
-            if n == 1:
-                r, k = _nearest_reg(q, ri, rk, px, py, 1)
-            elif n == 2:
-                r, k = _nearest_reg(q, ri, rk, px, py, 2)
-            elif n <= 4:
-                r, k = _nearest_reg(q, ri, rk, px, py, 4)
-            elif n <= REG_SLOTS:
-                r, k = _nearest_reg(q, ri, rk, px, py, REG_SLOTS)
-        else:
-            r = cells.nearest_robot(st, b, q)
+        s, q, phi, inside = _sensor(st, bn, b, e, ax, bx, ay, by)
+        r, k = _label(st, cs, b, q, inside, lo, n, ri, rk, px, py, K)
         st.label[b, s] = r
-        if ti.static(st.gabriel):
-            a1 = gn
-            if not inside:
-                a1 = st.n_robots
-            n_m = 0
-            for a in range(a1):
-                i = a
-                if inside:
-                    i = cs.gcand[glo + a]
-                if cells.in_gabriel_cell(st, b, i, q):
-                    if n_m < st.max_overlap:
-                        st.member[b, s, n_m] = i
-                    else:
-                        st.overflow[b] |= 2
-                    n_m += 1
-                    _add_moments(st, bn, bt, a if inside else -1, i, phi, phi * q[0], phi * q[1], 1)
-            st.n_member[b, s] = ti.min(n_m, st.max_overlap)
-            if n_m > 1:
-                n_over += 1
-        else:
-            # run-length: a run of sensors of one cell costs one slot update
-            if r != cur:
-                if cur >= 0:
-                    _add_moments(st, bn, bt, cur_k, cur, m, mx, my, cnt)
-                cur = r
-                cur_k = k
-                m = 0.0
-                mx = 0.0
-                my = 0.0
-                cnt = 0
-            m += phi
-            mx += phi * q[0]
-            my += phi * q[1]
-            cnt += 1
+        if r != cur:
+            if cur >= 0:
+                _add_moments(st, bn, bt, cur_k, cur, m, mx, my, cnt)
+            cur = r
+            cur_k = k
+            m = 0.0
+            mx = 0.0
+            my = 0.0
+            cnt = 0
+        m += phi
+        mx += phi * q[0]
+        my += phi * q[1]
+        cnt += 1
     if cur >= 0:
         _add_moments(st, bn, bt, cur_k, cur, m, mx, my, cnt)
+
+
+@ti.func
+def _gabriel_sweep(st: ti.template(), bn: ti.template(), cs: ti.template(), b, t, bt, lo, n,
+                   ax, bx, ay, by, ri, rk, px, py):
+    """Labels and Gabriel cells of tile t's sensors; masses, moments and
+    counts per position in the tile's Gabriel list; the overlap count."""
+    glo = bn.gstart[bt]
+    gn = bn.glen[bt]
+    n_over = 0
+    for e in range(bn.sstart[t], bn.sstart[t + 1]):
+        s, q, phi, inside = _sensor(st, bn, b, e, ax, bx, ay, by)
+        r = 0
+        if n == 1:
+            r, _ = _label(st, cs, b, q, inside, lo, n, ri, rk, px, py, 1)
+        elif n == 2:
+            r, _ = _label(st, cs, b, q, inside, lo, n, ri, rk, px, py, 2)
+        elif n <= 4:
+            r, _ = _label(st, cs, b, q, inside, lo, n, ri, rk, px, py, 4)
+        elif n <= REG_SLOTS:
+            r, _ = _label(st, cs, b, q, inside, lo, n, ri, rk, px, py, REG_SLOTS)
+        else:
+            r, _ = _label(st, cs, b, q, inside, lo, n, ri, rk, px, py, 0)
+        st.label[b, s] = r
+        a1 = gn
+        if not inside:
+            a1 = st.n_robots
+        n_m = 0
+        for a in range(a1):
+            i = a
+            if inside:
+                i = cs.gcand[glo + a]
+            if cells.in_gabriel_cell(st, b, i, q):
+                if n_m < st.max_overlap:
+                    st.member[b, s, n_m] = i
+                else:
+                    st.overflow[b] |= 2
+                n_m += 1
+                _add_moments(st, bn, bt, a if inside else -1, i, phi, phi * q[0], phi * q[1], 1)
+        st.n_member[b, s] = ti.min(n_m, st.max_overlap)
+        if n_m > 1:
+            n_over += 1
+    return n_over
+
+
+@ti.func
+def _tile_pass(st: ti.template(), bn: ti.template(), cs: ti.template(), b, t):
+    """Labels (and Gabriel cells) of tile t's sensors, and the tile's
+    partial masses, moments and counts per list position."""
+    bt = b * bn.n_tiles + t
+    lo = bn.cstart[bt]
+    n = bn.clen[bt]
+    n_acc = n  # the list whose positions index the partial sums
+    if ti.static(st.gabriel):
+        n_acc = bn.glen[bt]
+    for k in range(ti.min(TILE_SLOTS, n_acc)):
+        bn.tacc[bt, k, 0] = 0.0
+        bn.tacc[bt, k, 1] = 0.0
+        bn.tacc[bt, k, 2] = 0.0
+        bn.tcnt[bt, k] = 0
+    ax, bx, ay, by = _tile_box(bn, b, t)
+    ri, rk, px, py = _tile_regs(st, cs, b, lo, n)
+    n_over = 0
+    if ti.static(st.gabriel):
+        n_over = _gabriel_sweep(st, bn, cs, b, t, bt, lo, n, ax, bx, ay, by, ri, rk, px, py)
+    # one sensor loop per length class, the shortest unrolled scan that
+    # covers the list (a branch per sensor on n cost 10 % at 16,384 robots)
+    elif n == 1:
+        _exact_sweep(st, bn, cs, b, t, bt, lo, n, ax, bx, ay, by, ri, rk, px, py, 1)
+    elif n == 2:
+        _exact_sweep(st, bn, cs, b, t, bt, lo, n, ax, bx, ay, by, ri, rk, px, py, 2)
+    elif n <= 4 and n > 0:
+        _exact_sweep(st, bn, cs, b, t, bt, lo, n, ax, bx, ay, by, ri, rk, px, py, 4)
+    elif n <= REG_SLOTS and n > 0:
+        _exact_sweep(st, bn, cs, b, t, bt, lo, n, ax, bx, ay, by, ri, rk, px, py, REG_SLOTS)
+    else:
+        _exact_sweep(st, bn, cs, b, t, bt, lo, n, ax, bx, ay, by, ri, rk, px, py, 0)
     bn.tover[bt] = n_over
 
 
@@ -763,11 +824,16 @@ def _tile_used(bn: ti.template(), t):
 
 
 @ti.func
-def _combine(st: ti.template(), bn: ti.template(), cs: ti.template(), b, what: ti.template()):
-    """Serial for member b: the tiles' partials added in tile order.
+def _combine_part(st: ti.template(), bn: ti.template(), cs: ti.template(), b, j, what: ti.template()):
+    """Part j of member b: the partials of its share of the tiles (a band of
+    tile rows), added in tile order into part (b, j).
     what = 0: masses, moments, counts, overlap; 1: reading sums."""
+    bj = b * COMBINE_PARTS + j
+    for r in range(st.n_robots):
+        for a in ti.static(range(4)):
+            bn.cpart[bj, r, a] = 0.0
     n_over = 0
-    for t in range(bn.n_tiles):
+    for t in range(j * bn.n_tiles // COMBINE_PARTS, (j + 1) * bn.n_tiles // COMBINE_PARTS):
         if _tile_used(bn, t):
             bt = b * bn.n_tiles + t
             lo = bn.cstart[bt]
@@ -782,17 +848,51 @@ def _combine(st: ti.template(), bn: ti.template(), cs: ti.template(), b, what: t
                 else:
                     r = cs.cand[lo + k]
                 if ti.static(what == 0):
-                    st.cell_acc[b, r, 0] = st.cell_acc[b, r, 0] + bn.tacc[bt, k, 0]
-                    st.cell_acc[b, r, 1] = st.cell_acc[b, r, 1] + bn.tacc[bt, k, 1]
-                    st.cell_acc[b, r, 2] = st.cell_acc[b, r, 2] + bn.tacc[bt, k, 2]
-                    st.cell_count[b, r] = st.cell_count[b, r] + bn.tcnt[bt, k]
+                    bn.cpart[bj, r, 0] = bn.cpart[bj, r, 0] + bn.tacc[bt, k, 0]
+                    bn.cpart[bj, r, 1] = bn.cpart[bj, r, 1] + bn.tacc[bt, k, 1]
+                    bn.cpart[bj, r, 2] = bn.cpart[bj, r, 2] + bn.tacc[bt, k, 2]
+                    bn.cpart[bj, r, 3] = bn.cpart[bj, r, 3] + ti.cast(bn.tcnt[bt, k], ti.f64)
                 else:
-                    st.cell_sum[b, r] = st.cell_sum[b, r] + bn.tacc[bt, k, 0]
+                    bn.cpart[bj, r, 0] = bn.cpart[bj, r, 0] + bn.tacc[bt, k, 0]
             if ti.static(what == 0):
                 n_over += bn.tover[bt]
+    bn.opart[bj] = n_over
+
+
+@ti.func
+def _combine(st: ti.template(), bn: ti.template(), cs: ti.template(), what: ti.template(), due: ti.template()):
+    """The tiles' partials into the cells: COMBINE_PARTS bands of tiles in
+    parallel, then per robot the bands in order (a fixed order: the same
+    sums on every run and for every batch size).
+    what = 0: masses, moments, counts, overlap; 1: reading sums."""
+    # few heavy iterations: spread them (see engine.SPREAD)
+    spread = ti.static(max(1, engine.SPREAD // (st.B * COMBINE_PARTS)))
+    for it in range(st.B * COMBINE_PARTS * spread):
+        if it % spread == 0:
+            b = it // spread // COMBINE_PARTS
+            if not ti.static(due) or bn.due[b]:
+                _combine_part(st, bn, cs, b, it // spread % COMBINE_PARTS, what)
+    for b, r in ti.ndrange(st.B, st.n_robots):
+        if not ti.static(due) or bn.due[b]:
+            for j in ti.static(range(COMBINE_PARTS)):
+                bj = b * COMBINE_PARTS + j
+                if ti.static(what == 0):
+                    st.cell_acc[b, r, 0] = st.cell_acc[b, r, 0] + bn.cpart[bj, r, 0]
+                    st.cell_acc[b, r, 1] = st.cell_acc[b, r, 1] + bn.cpart[bj, r, 1]
+                    st.cell_acc[b, r, 2] = st.cell_acc[b, r, 2] + bn.cpart[bj, r, 2]
+                    st.cell_count[b, r] = st.cell_count[b, r] + ti.cast(bn.cpart[bj, r, 3], ti.i32)
+                else:
+                    st.cell_sum[b, r] = st.cell_sum[b, r] + bn.cpart[bj, r, 0]
+            if ti.static(what == 0):
+                cells.finish_centroid(st, b, r)
     if ti.static(what == 0):
-        # record_parallel adds block_acc[b, :, 2]: the member's total in block 0
-        st.block_acc[b, 0, 2] = n_over
+        for b in range(st.B):
+            if bn.due[b]:
+                n_over = 0
+                for j in range(COMBINE_PARTS):
+                    n_over += bn.opart[b * COMBINE_PARTS + j]
+                # record_parallel adds block_acc[b, :, 2]: the member's total in block 0
+                st.block_acc[b, 0, 2] = n_over
 
 
 # --- kernels -----------------------------------------------------------------------
@@ -956,11 +1056,7 @@ def _assign(st: ti.template(), bn: ti.template(), cs: ti.template()):
     for b, t in ti.ndrange(st.B, bn.n_tiles):
         if bn.due[b] and _tile_used(bn, t):
             _tile_pass(st, bn, cs, b, t)
-    for b in range(st.B):
-        if bn.due[b]:
-            _combine(st, bn, cs, b, 0)
-            for r in range(st.n_robots):
-                cells.finish_centroid(st, b, r)
+    _combine(st, bn, cs, 0, True)
 
 
 @ti.kernel
@@ -971,8 +1067,7 @@ def _cell_sums(st: ti.template(), bn: ti.template(), cs: ti.template()):
     for b, t in ti.ndrange(st.B, bn.n_tiles):
         if _tile_used(bn, t):
             _tile_sums(st, bn, cs, b, t)
-    for b in range(st.B):
-        _combine(st, bn, cs, b, 1)
+    _combine(st, bn, cs, 1, False)
 
 
 # --- Python side -------------------------------------------------------------------
@@ -1028,6 +1123,8 @@ class Binner:
         self.tacc = ti.field(f64, shape=(B * T, TILE_SLOTS, 3))
         self.tcnt = ti.field(i32, shape=(B * T, TILE_SLOTS))
         self.tover = ti.field(i32, shape=B * T)
+        self.cpart = ti.field(f64, shape=(B * COMBINE_PARTS, R, 4))  # per band: mass, moments, count
+        self.opart = ti.field(i32, shape=B * COMBINE_PARTS)
         self.cs = Candidates(B, T, T, 8 * T if st.gabriel else 1)
         self.owner = None
         self.ip = None

@@ -540,9 +540,9 @@ def advance_blocked(st, p: int, t0: float, n_sub: int, dt_s: float, max_fused: i
 
     A pass writes either the other parity or, in place, its own; exactly one
     out-of-place pass when n_sub is odd leaves the field at (p + n_sub) % 2.
-    Deeper passes ran faster at 4096^2 (one core, f32: 1.9, 2.1, 2.2 G/s
-    for 4, 8, 16 substeps; f64: 0.80, 0.86, 0.87) even where the ring
-    outgrows L2: the loads from L2 or L3 cost about the same.
+    Deeper passes ran faster at 4096^2 (two cores, f32: 3.5 G/s for 4
+    substeps, 3.9 for 16; f64 1.8 for 16; stencil_bench.py) even where the
+    ring outgrows L2: the loads from L2 or L3 cost about the same.
     """
     if not 1 <= max_fused <= K_MAX:
         raise ValueError(f"max_fused = {max_fused} must be in 1..{K_MAX}")

@@ -255,7 +255,6 @@ def _upper_from_grid(st: ti.template(), bn: ti.template(), b, ax, bx, ay, by):
     U = ti.f64(1e308)
     u = 0
     found = False
-    last = kmax
     for k in range(kmax + 1):
         for e in range(_ring_len(w, h, k)):
             i, j = _ring_cell(ilo, jlo, w, h, k, e)
@@ -270,9 +269,6 @@ def _upper_from_grid(st: ti.template(), bn: ti.template(), b, ax, bx, ay, by):
                         U = d
                         u = r
                         found = True
-        # one ring past the first robot: the best of about nine robots
-        # bounds the reach far tighter than the first one (the lists it
-        # prunes cost 4.8 -> ms at 16,384 robots)
         if found:
             break
     # none found (NaN positions): an empty list, and the sensors scan all robots

@@ -150,6 +150,20 @@ def _ring_cell(ilo, jlo, w, h, k, e):
     return i, j
 
 
+@ti.func
+def _ring_robots(bn: ti.template(), b, ilo, jlo, w, h, k, e):
+    """Where the robots binned in cell e of ring k sit in member b's rlist:
+    the range [lo, hi), empty for a cell off the grid."""
+    i, j = _ring_cell(ilo, jlo, w, h, k, e)
+    lo = 0
+    hi = 0
+    if i >= 0 and i < bn.gdim[0] and j >= 0 and j < bn.gdim[1]:
+        c = j * bn.gdim[0] + i
+        lo = bn.rstart[b, c]
+        hi = bn.rstart[b, c + 1]
+    return lo, hi
+
+
 # --- the grid ------------------------------------------------------------------------
 # bn.sgeo = (x0, y0, cell width x, cell width y, tile width x, tile width y, scale)
 # bn.gdim = (cells along x, along y, tiles per cell along x, along y, tiles along x, along y)
@@ -250,25 +264,21 @@ def _upper_from_grid(st: ti.template(), bn: ti.template(), b, ax, bx, ay, by):
     cx = 0.5 * (ax + bx)
     cy = 0.5 * (ay + by)
     ilo, jlo, w, h, kmax = _block_of(bn, b, cx, cx, cy, cy)
-    gnx = bn.gdim[0]
-    gny = bn.gdim[1]
     U = ti.f64(1e308)
     u = 0
     found = False
     for k in range(kmax + 1):
         for e in range(_ring_len(w, h, k)):
-            i, j = _ring_cell(ilo, jlo, w, h, k, e)
-            if i >= 0 and i < gnx and j >= 0 and j < gny:
-                c = j * gnx + i
-                for a in range(bn.rstart[b, c], bn.rstart[b, c + 1]):
-                    r = bn.rlist[b, a]
-                    fx = _far(st.pos[b, r, 0], ax, bx)
-                    fy = _far(st.pos[b, r, 1], ay, by)
-                    d = fx * fx + fy * fy
-                    if d < U:
-                        U = d
-                        u = r
-                        found = True
+            lo, hi = _ring_robots(bn, b, ilo, jlo, w, h, k, e)
+            for a in range(lo, hi):
+                r = bn.rlist[b, a]
+                fx = _far(st.pos[b, r, 0], ax, bx)
+                fy = _far(st.pos[b, r, 1], ay, by)
+                d = fx * fx + fy * fy
+                if d < U:
+                    U = d
+                    u = r
+                    found = True
         if found:
             break
     # none found (NaN positions): an empty list, and the sensors scan all robots
@@ -386,22 +396,18 @@ def _disk_empty(st: ti.template(), bn: ti.template(), b, i, j, pi, m, rad2, R2):
     disk overlaps, nearest the midpoint first."""
     reach = _padded(ti.sqrt(rad2), bn.pad[b])
     ilo, jlo, w, h, kmax = _block_of(bn, b, m[0], m[0], m[1], m[1])
-    gnx = bn.gdim[0]
-    gny = bn.gdim[1]
     empty = True
     for k in range(kmax + 1):
         if not empty or (k > 0 and _ring_bound(bn, b, k) > reach):
             break
         for e in range(_ring_len(w, h, k)):
-            ci, cj = _ring_cell(ilo, jlo, w, h, k, e)
-            if ci >= 0 and ci < gnx and cj >= 0 and cj < gny:
-                c = cj * gnx + ci
-                for a in range(bn.rstart[b, c], bn.rstart[b, c + 1]):
-                    kk = bn.rlist[b, a]
-                    pk = cells.robot_p(st, b, kk)
-                    if kk != i and kk != j and (pk - pi).norm_sqr() <= R2 and (pk - m).norm_sqr() < rad2:
-                        empty = False
-                        break
+            lo, hi = _ring_robots(bn, b, ilo, jlo, w, h, k, e)
+            for a in range(lo, hi):
+                kk = bn.rlist[b, a]
+                pk = cells.robot_p(st, b, kk)
+                if kk != i and kk != j and (pk - pi).norm_sqr() <= R2 and (pk - m).norm_sqr() < rad2:
+                    empty = False
+                    break
             if not empty:
                 break
     return empty
@@ -444,8 +450,6 @@ def gabriel_robot(st: ti.template(), bn: ti.template(), b, i):
     R2 = st.comm_radius[b, i] * st.comm_radius[b, i]
     Rr = _padded(st.comm_radius[b, i], bn.pad[b])
     ilo, jlo, w, h, kmax = _block_of(bn, b, pi[0], pi[0], pi[1], pi[1])
-    gnx = bn.gdim[0]
-    gny = bn.gdim[1]
     # nearest heard robot per octant of directions from p_i (1e154: none yet)
     octant = ti.Vector([1e154] * 8, dt=ti.f64)
     reach = ti.min(Rr, ti.f64(1e154))
@@ -454,24 +458,22 @@ def gabriel_robot(st: ti.template(), bn: ti.template(), b, i):
         if k > 0 and _ring_bound(bn, b, k) > reach:
             break
         for e in range(_ring_len(w, h, k)):
-            ci, cj = _ring_cell(ilo, jlo, w, h, k, e)
-            if ci >= 0 and ci < gnx and cj >= 0 and cj < gny:
-                c = cj * gnx + ci
-                for a in range(bn.rstart[b, c], bn.rstart[b, c + 1]):
-                    j = bn.rlist[b, a]
-                    pj = cells.robot_p(st, b, j)
-                    if j != i and (pj - pi).norm_sqr() <= R2:
-                        m = 0.5 * (pi + pj)
-                        rad2 = 0.25 * (pj - pi).norm_sqr()
-                        if _disk_empty(st, bn, b, i, j, pi, m, rad2, R2):
-                            n_nb = _insert_neighbour(st, b, i, j, n_nb)
-                        d = pj - pi
-                        dn = d.norm()
-                        if dn > 0.0:
-                            o = _octant(d)
-                            for q in ti.static(range(8)):
-                                if o == q:
-                                    octant[q] = ti.min(octant[q], dn)
+            lo, hi = _ring_robots(bn, b, ilo, jlo, w, h, k, e)
+            for a in range(lo, hi):
+                j = bn.rlist[b, a]
+                pj = cells.robot_p(st, b, j)
+                if j != i and (pj - pi).norm_sqr() <= R2:
+                    m = 0.5 * (pi + pj)
+                    rad2 = 0.25 * (pj - pi).norm_sqr()
+                    if _disk_empty(st, bn, b, i, j, pi, m, rad2, R2):
+                        n_nb = _insert_neighbour(st, b, i, j, n_nb)
+                    d = pj - pi
+                    dn = d.norm()
+                    if dn > 0.0:
+                        o = _octant(d)
+                        for q in ti.static(range(8)):
+                            if o == q:
+                                octant[q] = ti.min(octant[q], dn)
         # a neighbour j in octant o has (p_k - p_i).(p_j - p_k) <= 0 for the
         # octant's nearest heard robot k, and the angle between them is at
         # most 45 degrees, so |p_j - p_i| <= |p_k - p_i| / cos 45

@@ -138,6 +138,20 @@ def _figure(w_in: float, h_in: float):
     return fig
 
 
+def _time_plot():
+    """A figure with one axes for a quantity over time (Figs. 6, 8, 10)."""
+    fig = _figure(6.0, 3.8)
+    return fig, fig.add_axes([0.12, 0.14, 0.84, 0.74])
+
+
+def _finish_time_plot(ax, ylabel: str, title: str, legend_loc: str = "best") -> None:
+    ax.set_xlabel("t [s]")
+    ax.set_ylabel(ylabel)
+    ax.legend(fontsize=8, loc=legend_loc)
+    ax.grid(alpha=0.3)
+    ax.set_title(title, fontsize=10)
+
+
 def _save(fig, path: Path) -> Path:
     path.parent.mkdir(parents=True, exist_ok=True)
     fig.savefig(path, dpi=DPI)
@@ -255,19 +269,14 @@ def fig_obstacle_distance(run: RunFiles, path: Path) -> Path | None:
         return None
     d = {i: s[f"d_obs_{i}"] for i in range(1, sc.n_robots + 1)}
     closest = sorted(sorted(d, key=lambda i: np.nanmin(d[i]))[:2])
-    fig = _figure(6.0, 3.8)
-    ax = fig.add_axes([0.12, 0.14, 0.84, 0.74])
+    fig, ax = _time_plot()
     for i in closest:
         ax.plot(s["t"], d[i], color=_rc(i - 1), lw=1.8,
                 label=f"robot {i} (min {np.nanmin(d[i]):.4f} at t = {s['t'][np.nanargmin(d[i])]:.2f} s)")
     ax.axhline(sc.avoidance.rho_0, color="k", ls="--", lw=1.0, label=f"$\\rho_0$ = {sc.avoidance.rho_0:g}")
     ax.set_xlim(0, sc.time.T)
     ax.set_ylim(0, max(0.3, 1.1 * sc.avoidance.rho_0))
-    ax.set_xlabel("t [s]")
-    ax.set_ylabel("distance to the obstacle")
-    ax.legend(fontsize=8)
-    ax.grid(alpha=0.3)
-    ax.set_title("Fig. 6  Distance between the obstacle and the robots", fontsize=10)
+    _finish_time_plot(ax, "distance to the obstacle", "Fig. 6  Distance between the obstacle and the robots")
     return _save(fig, path)
 
 
@@ -298,8 +307,7 @@ def fig_trajectories(run: RunFiles, path: Path) -> Path | None:
 
 def fig_sensor_sum(runs: dict, path: Path) -> Path:
     """Fig. 8: the sum of the sensor readings over time, one curve per mode."""
-    fig = _figure(6.0, 3.8)
-    ax = fig.add_axes([0.12, 0.14, 0.84, 0.74])
+    fig, ax = _time_plot()
     for mode, run in runs.items():
         s = run.series
         label, colour, ls = MODE_STYLE.get(mode, (mode, "k", "-"))
@@ -310,11 +318,7 @@ def fig_sensor_sum(runs: dict, path: Path) -> Path:
         ax.plot(s["t"], y, color=colour, ls=ls, lw=1.8, label=label)
     ax.set_xlim(0, max(r.sc.time.T for r in runs.values()))
     ax.set_ylim(bottom=min(0.0, min(float(np.min(r.series["sensor_sum"])) for r in runs.values())))
-    ax.set_xlabel("t [s]")
-    ax.set_ylabel("sum of sensor measurements")
-    ax.legend(fontsize=8)
-    ax.grid(alpha=0.3)
-    ax.set_title("Fig. 8  Evolution of the amount of pollutants", fontsize=10)
+    _finish_time_plot(ax, "sum of sensor measurements", "Fig. 8  Evolution of the amount of pollutants")
     return _save(fig, path)
 
 
@@ -385,8 +389,7 @@ def fig_voronoi(run: RunFiles, path: Path) -> Path | None:
 
 def fig_safe(runs: dict, path: Path) -> Path:
     """Fig. 10: the share of sensors in the safe band over time (CVT vs uniform in the paper)."""
-    fig = _figure(6.0, 3.8)
-    ax = fig.add_axes([0.12, 0.14, 0.84, 0.74])
+    fig, ax = _time_plot()
     shown = {m: r for m, r in runs.items() if m != "uncontrolled"} or runs
     for mode, run in shown.items():
         s = run.series
@@ -395,11 +398,8 @@ def fig_safe(runs: dict, path: Path) -> Path:
     sc = next(iter(shown.values())).sc
     ax.set_xlim(0, sc.time.T)
     ax.set_ylim(0, 102)
-    ax.set_xlabel("t [s]")
-    ax.set_ylabel(f"safe sensors [%]  ({sc.sensors.safe_min:g} \u2264 \u03c1 \u2264 {sc.sensors.safe_max:g})")
-    ax.legend(fontsize=8, loc="lower right")
-    ax.grid(alpha=0.3)
-    ax.set_title("Fig. 10  Comparison of two robot deployment methods", fontsize=10)
+    _finish_time_plot(ax, f"safe sensors [%]  ({sc.sensors.safe_min:g} \u2264 \u03c1 \u2264 {sc.sensors.safe_max:g})",
+                      "Fig. 10  Comparison of two robot deployment methods", legend_loc="lower right")
     return _save(fig, path)
 
 

@@ -111,6 +111,14 @@ def _far(p, lo, hi):
 
 
 @ti.func
+def _far2(px, py, ax, bx, ay, by):
+    """Squared distance from (px, py) to the farthest point of the box."""
+    fx = _far(px, ax, bx)
+    fy = _far(py, ay, by)
+    return fx * fx + fy * fy
+
+
+@ti.func
 def _padded(d, pad):
     """A distance bound widened past any round-off of the distances compared."""
     return d * (ti.f64(1.0) + ti.f64(REL)) + pad
@@ -272,9 +280,7 @@ def _upper_from_grid(st: ti.template(), bn: ti.template(), b, ax, bx, ay, by):
             lo, hi = _ring_robots(bn, b, ilo, jlo, w, h, k, e)
             for a in range(lo, hi):
                 r = bn.rlist[b, a]
-                fx = _far(st.pos[b, r, 0], ax, bx)
-                fy = _far(st.pos[b, r, 1], ay, by)
-                d = fx * fx + fy * fy
+                d = _far2(st.pos[b, r, 0], st.pos[b, r, 1], ax, bx, ay, by)
                 if d < U:
                     U = d
                     u = r
@@ -315,9 +321,7 @@ def _keep(st: ti.template(), bn: ti.template(), b, r, ux, uy, U, ax, bx, ay, by,
     dy = _gap(py, ay, by)
     ok = dx * dx + dy * dy <= thr
     if ok:
-        fx = _far(px, ax, bx)
-        fy = _far(py, ay, by)
-        ok = not _dominated(px, py, ux, uy, ax, bx, ay, by, fx * fx + fy * fy + U,
+        ok = not _dominated(px, py, ux, uy, ax, bx, ay, by, _far2(px, py, ax, bx, ay, by) + U,
                             (ti.f64(100.0) * bn.pad[b]) ** 2)
     return ok
 
@@ -356,9 +360,7 @@ def _list_from_cell(st: ti.template(), bn: ti.template(), cs: ti.template(), b, 
     u = 0
     for a in range(lo, lo + n):
         r = bn.sup[a]
-        fx = _far(st.pos[b, r, 0], ax, bx)
-        fy = _far(st.pos[b, r, 1], ay, by)
-        d = fx * fx + fy * fy
+        d = _far2(st.pos[b, r, 0], st.pos[b, r, 1], ax, bx, ay, by)
         if d < U:
             U = d
             u = r
@@ -519,8 +521,7 @@ def _cell_meets(st: ti.template(), bn: ti.template(), b, i, t, thr):
     dy = _gap(py, ay, by)
     ok = dx * dx + dy * dy <= thr and bn.sstart[t + 1] > bn.sstart[t]
     if ok:
-        fx = _far(px, ax, bx)
-        fy = _far(py, ay, by)
+        f2 = _far2(px, py, ax, bx, ay, by)
         pad2 = (ti.f64(100.0) * bn.pad[b]) ** 2
         for a in range(st.n_neighbour[b, i]):
             j = st.neighbour[b, i, a]
@@ -528,7 +529,7 @@ def _cell_meets(st: ti.template(), bn: ti.template(), b, i, t, thr):
             uy = st.pos[b, j, 1]
             gx = _far(ux, ax, bx)
             gy = _far(uy, ay, by)
-            if _dominated(px, py, ux, uy, ax, bx, ay, by, fx * fx + fy * fy + gx * gx + gy * gy, pad2):
+            if _dominated(px, py, ux, uy, ax, bx, ay, by, f2 + gx * gx + gy * gy, pad2):
                 ok = False
                 break
     return ok
@@ -730,15 +731,35 @@ def _gabriel_sweep(st: ti.template(), bn: ti.template(), cs: ti.template(), b, t
 
 
 @ti.func
+def _acc_list(st: ti.template(), bn: ti.template(), bt):
+    """(start, length) of the list whose positions index tile bt's partial
+    sums: the nearest-robot list, or with Gabriel cells the Gabriel list."""
+    lo = bn.cstart[bt]
+    n = bn.clen[bt]
+    if ti.static(st.gabriel):
+        lo = bn.gstart[bt]
+        n = bn.glen[bt]
+    return lo, n
+
+
+@ti.func
+def _acc_robot(st: ti.template(), cs: ti.template(), lo, k):
+    r = 0
+    if ti.static(st.gabriel):
+        r = cs.gcand[lo + k]
+    else:
+        r = cs.cand[lo + k]
+    return r
+
+
+@ti.func
 def _tile_pass(st: ti.template(), bn: ti.template(), cs: ti.template(), b, t):
     """Labels (and Gabriel cells) of tile t's sensors, and the tile's
     partial masses, moments and counts per list position."""
     bt = b * bn.n_tiles + t
     lo = bn.cstart[bt]
     n = bn.clen[bt]
-    n_acc = n  # the list whose positions index the partial sums
-    if ti.static(st.gabriel):
-        n_acc = bn.glen[bt]
+    _, n_acc = _acc_list(st, bn, bt)
     for k in range(ti.min(TILE_SLOTS, n_acc)):
         bn.tacc[bt, k, 0] = 0.0
         bn.tacc[bt, k, 1] = 0.0
@@ -787,11 +808,7 @@ def _add_sum(st: ti.template(), bn: ti.template(), bt, k, r, v):
 def _tile_sums(st: ti.template(), bn: ti.template(), cs: ti.template(), b, t):
     """Tile t's reading sums per list position (spec 7)."""
     bt = b * bn.n_tiles + t
-    lo = bn.cstart[bt]
-    n = bn.clen[bt]
-    if ti.static(st.gabriel):
-        lo = bn.gstart[bt]
-        n = bn.glen[bt]
+    lo, n = _acc_list(st, bn, bt)
     for k in range(ti.min(TILE_SLOTS, n)):
         bn.tacc[bt, k, 0] = 0.0
     if ti.static(st.gabriel):
@@ -835,17 +852,9 @@ def _combine_part(st: ti.template(), bn: ti.template(), cs: ti.template(), b, j,
     for t in range(j * bn.n_tiles // COMBINE_PARTS, (j + 1) * bn.n_tiles // COMBINE_PARTS):
         if _tile_used(bn, t):
             bt = b * bn.n_tiles + t
-            lo = bn.cstart[bt]
-            n = bn.clen[bt]
-            if ti.static(st.gabriel):
-                lo = bn.gstart[bt]
-                n = bn.glen[bt]
+            lo, n = _acc_list(st, bn, bt)
             for k in range(ti.min(n, TILE_SLOTS)):
-                r = 0
-                if ti.static(st.gabriel):
-                    r = cs.gcand[lo + k]
-                else:
-                    r = cs.cand[lo + k]
+                r = _acc_robot(st, cs, lo, k)
                 if ti.static(what == 0):
                     bn.cpart[bj, r, 0] = bn.cpart[bj, r, 0] + bn.tacc[bt, k, 0]
                     bn.cpart[bj, r, 1] = bn.cpart[bj, r, 1] + bn.tacc[bt, k, 1]

@@ -1213,12 +1213,6 @@ def lloyd_step(st, n: int) -> None:
     _assign(st, bn, bn.cs)
 
 
-def cell_sums(st) -> None:
-    """The per-step reading sums of the cells (spec 7)."""
-    bn = binner(st)
-    _cell_sums(st, bn, bn.cs)
-
-
 def update_cells(st, n: int) -> None:
     """engine.cells_parallel(st, n), through the binned kernels."""
     if st.n_robots == 0 or st.n_sensors == 0:

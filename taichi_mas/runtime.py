@@ -94,6 +94,7 @@ def init(arch: str | None = None, precision: str = "f64", seed: int = 0,
     else:
         arch_t = arch
     target = {"cpu": ti.cpu, "cuda": ti.cuda, "vulkan": ti.vulkan}[arch_t]
+    _plain_source_positions(ti)
     ti.init(arch=target, **kw)
     actual = _arch_name(ti.lang.impl.current_cfg().arch)
     if arch != "cpu" and actual in ("x64", "arm64"):
@@ -103,6 +104,30 @@ def init(arch: str | None = None, precision: str = "f64", seed: int = 0,
                        device=_device_name(actual))
     log.info("taichi initialised: %s", _current)
     return _current
+
+
+def _plain_source_positions(ti) -> None:
+    """Taichi 1.7 formats, for every AST node of every kernel it builds, a
+    source line with a caret hint wrapped by textwrap, even when the kernel
+    then comes from the offline cache. That formatting was half of a warm
+    first Lloyd step (2.15 s -> 1.13 s at 512^2, `python
+    benchmarks/lloyd_bench.py`-style warm-up). Nodes get the file, line,
+    function and source line instead; compile errors still name all four.
+    Other Taichi versions are left alone (the hook is private)."""
+    if tuple(ti.__version__[:2]) != (1, 7):
+        return
+    from taichi.lang.ast import ast_transformer_utils as atu
+
+    ctx = getattr(atu, "ASTTransformerContext", None)
+    if ctx is None or not hasattr(ctx, "get_pos_info") or getattr(ctx.get_pos_info, "_taichi_mas", False):
+        return
+
+    def get_pos_info(self, node):
+        line = node.lineno + self.lineno_offset
+        return f'File "{self.file}", line {line}, in {self.func.func.__name__}:\n{self.src[node.lineno - 1]}\n'
+
+    get_pos_info._taichi_mas = True
+    ctx.get_pos_info = get_pos_info
 
 
 def _has_library(name: str) -> bool:

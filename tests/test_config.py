@@ -119,3 +119,30 @@ def test_arch_choice_never_crashes(tmp_path, how):
 
     if "gpu" in how and not (_has_library("cuda") or _has_library("vulkan")):
         assert r.stderr.count("running on the CPU") == 1
+
+
+def _kernel_with_a_typo():
+    import taichi as ti
+
+    f = ti.field(ti.f64, shape=4)
+
+    @ti.kernel
+    def typo():
+        for i in f:
+            f[i] = undefined_name + 1.0  # noqa: F821
+
+    return typo
+
+
+def test_kernel_compile_errors_still_name_file_line_and_source():
+    import inspect
+
+    # runtime._plain_source_positions drops Taichi's caret hints to save
+    # compile time; the error a kernel author sees must still locate the code
+    with pytest.raises(Exception) as e:
+        _kernel_with_a_typo()()
+    msg = str(e.value)
+    src, first = inspect.getsourcelines(_kernel_with_a_typo)
+    line = first + next(k for k, t in enumerate(src) if "undefined_name" in t)
+    assert f'{__file__}", line {line}, in typo' in msg
+    assert "f[i] = undefined_name + 1.0" in msg and "undefined_name" in msg.splitlines()[-1]

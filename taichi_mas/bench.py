@@ -147,7 +147,9 @@ def run(quick: bool, arch: str | None, log=print) -> list[dict]:
 
     _init("f32", arch)
     side = 512 if quick else 2048
-    for n_r in ((4, 64, 1024) if quick else (4, 64, 1024, 16384)):
+    # quick: the two ends of its range (each robot count is a new State, whose
+    # kernels compile anew: about 5 s each with an empty cache)
+    for n_r in ((4, 1024) if quick else (4, 64, 1024, 16384)):
         add({"row": "lloyd", **lloyd_bench.measure_lloyd(side, n_r, "f32", arch=arch)})
     if not quick:
         _init("f32", arch)

@@ -371,3 +371,20 @@ def test_gif_palette_keeps_the_overlay_colours(n_colours):
     assert len(np.unique(pal, axis=0)) == len(pal)
     have = {tuple(c) for c in pal}
     assert all(tuple(np.rint(cm.robot_colour(r)).astype(np.uint8)) in have for r in range(4))
+
+
+def test_f32_run_compiles_without_precision_warnings(tmp_path):
+    # the render kernels mix f64 view parameters with the field's precision;
+    # an f32 run must not print Taichi's "may lose precision" warnings (an
+    # empty kernel cache, so that every kernel compiles)
+    import os
+    import subprocess
+    import sys
+
+    env = dict(os.environ, TI_OFFLINE_CACHE_FILE_PATH=str(tmp_path / "cache"))
+    cmd = [sys.executable, "-m", "taichi_mas.cli", "run", PAPER, "--precision", "f32", "--set", "time.T=0.1",
+           "--set", "render.stride=10", "--quiet", "--out", str(tmp_path / "out")]
+    r = subprocess.run(cmd, capture_output=True, text=True, env=env)
+    assert r.returncode == 0, r.stderr[-2000:]
+    assert (tmp_path / "out" / "paper_icma05.gif").exists()
+    assert "lose precision" not in r.stderr, r.stderr[-3000:]

@@ -70,7 +70,7 @@ L_PATH, L_SENSOR, L_HALO, L_TRAIL, L_RING, L_OBSTACLE, L_SOURCE, L_ROBOT = 1, 2,
 @ti.func
 def norm_value(v, vmax, c, logk):
     """Concentration -> [-1, 1] (colormap.Norm): linear below c, logarithmic above."""
-    s = 0.0
+    s = ti.f64(0.0)  # the view parameters are f64 whatever the field precision
     if logk > 0:
         s = ti.math.sign(v) * ti.log(1.0 + ti.abs(v) / c) * logk
     else:
@@ -157,7 +157,7 @@ def max_abs(view: ti.template(), nvx: ti.i32, nvy: ti.i32, out: ti.template()):
     """out[0] = max |view| (a max does not depend on the order of the atomics)."""
     out[0] = 0.0
     for a in range(nvx):
-        m = 0.0
+        m = ti.f64(0.0)
         for c in range(nvy):
             m = ti.max(m, ti.abs(ti.cast(view[a, c], ti.f64)))
         ti.atomic_max(out[0], m)
@@ -282,8 +282,8 @@ def draw_backdrop(par: ti.template(), backdrop: ti.template(), x0: ti.i32, x1: t
             # orthographic ray through the pixel: P0 on the view plane, direction f
             a_ = (px + 0.5 - o3x) / s3
             p0 = centre + a_ * r + b_ * u
-            best = 1e30
-            grey = -1.0
+            best = ti.f64(1e30)
+            grey = ti.f64(-1.0)
             if ti.abs(f[2]) > 1e-9:  # floor z = -zh
                 t = (-zh - p0[2]) / f[2]
                 q = p0 + t * f
@@ -419,14 +419,14 @@ def shade_map(view_s: ti.template(), nvx: ti.i32, nvy: ti.i32, rpos: ti.template
                 c = lut_colour(lut, sv)
                 if n_robots >= 2:
                     best = 0
-                    bd = 1e300
+                    bd = ti.f64(1e300)
                     for r in range(n_robots):
                         d2 = (wx - rpos[r, 0]) ** 2 + (wy - rpos[r, 1]) ** 2
                         if d2 < bd:
                             bd = d2
                             best = r
                     bx, by = rpos[best, 0], rpos[best, 1]
-                    dmin = 1e300
+                    dmin = ti.f64(1e300)
                     for r in range(n_robots):
                         if r != best:
                             ex = rpos[r, 0] - bx
@@ -480,7 +480,7 @@ def ink_discs(discs: ti.template(), n: ti.i32, ink: ti.template(), par: ti.templ
                 dx = px + 0.5 - cxp
                 dy = py + 0.5 - cyp
                 d = ti.sqrt(dx * dx + dy * dy)
-                cov = 0.0
+                cov = ti.f64(0.0)
                 colour = line
                 if fill >= 0:
                     cov = ti.math.clamp(R + 0.5 - d, 0.0, 1.0)
@@ -521,7 +521,7 @@ def ink_segments(segs: ti.template(), n: ti.i32, ink: ti.template(), par: ti.tem
             for px in range(qx0, qx1 + 1):
                 qx = px + 0.5 - ax
                 qy = py + 0.5 - ay
-                t = 0.0
+                t = ti.f64(0.0)
                 if len2 > 1e-18:
                     t = ti.math.clamp((qx * ex + qy * ey) / len2, 0.0, 1.0)
                 d = ti.sqrt((qx - t * ex) ** 2 + (qy - t * ey) ** 2)

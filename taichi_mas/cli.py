@@ -50,7 +50,8 @@ def build_parser() -> argparse.ArgumentParser:
 
     p = sub.add_parser("bench", help="performance matrix against NumPy/SciPy baselines (JSON + table)")
     p.add_argument("--quick", action="store_true", help="small matrix, under a minute")
-    p.add_argument("--out", default="benchmarks/results.json")
+    p.add_argument("--out", default=None,
+                   help="JSON file (default benchmarks/results.json; with --quick benchmarks/quick.json)")
     p.add_argument("--arch", choices=("cpu", "gpu", "cuda", "vulkan"), default=None)
 
     p = sub.add_parser("sweep", help="run a sweep spec (base config + [sweep] table) in batches")
@@ -77,6 +78,13 @@ def main(argv=None) -> int:
     except cfg.ConfigError as e:
         print(f"config error: {e}", file=sys.stderr)
         return 2
+    except ValueError as e:
+        from .runtime import ArchError
+
+        if not isinstance(e, ArchError):
+            raise
+        print(f"error: {e}", file=sys.stderr)
+        return 2
     except KeyboardInterrupt:
         print("interrupted", file=sys.stderr)
         return 130
@@ -91,16 +99,29 @@ def main(argv=None) -> int:
 
 
 def _dispatch(args) -> int:
+    import warnings
+
     from . import runtime
 
     if args.cmd == "check":
         sc = cfg.load(args.config, args.overrides)
+        runtime.arch_choice()  # a bad TI_ARCH would stop `run`: say so here too
+        plan = None
+        if sc.sweep:
+            from .sweep import load_spec
+
+            plan = load_spec(args.config, args.overrides)  # every member built and validated
         print(f"{args.config}: ok — {sc.grid.nx} x {sc.grid.ny} nodes, {sc.n_steps} steps of {sc.time.dt} s, "
               f"{sc.substeps} substep(s) each (stable bound: {sc.stable_substeps()}), "
               f"{sc.n_robots} robots, {len(sc.obstacles)} obstacles, {len(sc.sources)} sources")
+        if plan is not None:
+            print(f"{args.config}: [sweep] ok — {len(plan.members)} members over {', '.join(plan.keys)}")
         return 0
     if args.cmd == "run":
         sc = cfg.load(args.config, args.overrides)
+        if sc.sweep:
+            warnings.warn(f"{args.config} has a [sweep] table, which `taichi-mas run` ignores: running its base "
+                          f"scenario only (`taichi-mas sweep {args.config} --out DIR` runs the members)")
         runtime.init(args.arch, args.precision, seed=sc.run.seed)
         from .runner import one_screen, run_scenario
 
@@ -139,7 +160,9 @@ def _dispatch(args) -> int:
     if args.cmd == "bench":
         from .bench import main as bench_main
 
-        return bench_main(quick=args.quick, out=Path(args.out), arch=args.arch)
+        # a quick run must not overwrite the committed full matrix
+        out = args.out or ("benchmarks/quick.json" if args.quick else "benchmarks/results.json")
+        return bench_main(quick=args.quick, out=Path(out), arch=args.arch)
     if args.cmd == "sweep":
         from .sweep import main as sweep_main
 

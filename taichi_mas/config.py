@@ -267,6 +267,7 @@ def apply_override(data: dict, item: str, source: str = "--set") -> None:
     parts = key.split(".")
     typ = schema_type(key, source)
     value = _parse_value(raw.strip(), typ, key)
+    _coerce(typ, value, key, source)  # a wrong type is the --set's fault, not the file's: say so here
     node = data
     for i, p in enumerate(parts[:-1]):
         if p.isdigit():  # sources.0.strength

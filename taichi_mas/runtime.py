@@ -50,6 +50,24 @@ def real_dtype():
     return ti.f64 if current().precision == "f64" else ti.f32
 
 
+class ArchError(ValueError):
+    """An arch this project does not know; the message names where it came from."""
+
+
+def arch_choice(arch: str | None = None, pop: bool = False) -> str:
+    """The arch asked for: the flag, else ``TI_ARCH`` (ours or Taichi's
+    x64/arm64), else cpu. pop: take TI_ARCH out of the environment."""
+    env = os.environ.pop("TI_ARCH", None) if pop else os.environ.get("TI_ARCH")
+    if env:
+        env = {"x64": "cpu", "arm64": "cpu"}.get(env, env)
+    chosen = arch or env or "cpu"
+    if chosen not in ARCHES:
+        where = f"--arch {arch!r}" if arch else f"the environment variable TI_ARCH={env!r}"
+        fix = "" if arch else "; unset TI_ARCH or set it to one of those"
+        raise ArchError(f"{where} is not one of {', '.join(ARCHES)}{fix}")
+    return chosen
+
+
 def init(arch: str | None = None, precision: str = "f64", seed: int = 0,
          offline_cache: bool = True, quiet: bool = True) -> Runtime:
     """Initialise Taichi once per process.
@@ -59,12 +77,7 @@ def init(arch: str | None = None, precision: str = "f64", seed: int = 0,
     choice is a no-op; with another choice Taichi is reset.
     """
     global _current
-    env = os.environ.pop("TI_ARCH", None)  # Taichi reads TI_ARCH too, and knows no "cpu" or "gpu"
-    if env is not None:
-        env = {"x64": "cpu", "arm64": "cpu"}.get(env, env)
-    arch = arch or env or "cpu"
-    if arch not in ARCHES:
-        raise ValueError(f"--arch {arch!r} is not one of {', '.join(ARCHES)}")
+    arch = arch_choice(arch, pop=True)  # Taichi reads TI_ARCH too, and knows no "cpu" or "gpu"
     if precision not in PRECISIONS:
         raise ValueError(f"--precision {precision!r} is not one of {', '.join(PRECISIONS)}")
     if _current and (_current.requested_arch, _current.precision, _current.seed) == (arch, precision, seed):

@@ -3,6 +3,7 @@
 import math
 import subprocess
 import sys
+from pathlib import Path
 
 import pytest
 
@@ -78,6 +79,9 @@ def test_overrides_are_typed_and_checked():
         config.load(PAPER, ["control.K_c"])
     with pytest.raises(ConfigError, match="there is no entry 3 in sources"):
         config.load(PAPER, ["sources.3.strength=1"])
+    # a wrong type given with --set names the --set, not the file
+    with pytest.raises(ConfigError, match=r"--set grid.nx=abc: grid.nx must be an integer, got 'abc'"):
+        config.load(PAPER, ["grid.nx=abc"])
 
 
 def test_substeps_chosen_by_the_spec_bound():
@@ -95,6 +99,33 @@ def test_cli_check_and_errors(tmp_path):
     bad = subprocess.run(exe + ["check", PAPER, "--set", "robots.k_pp=1"], capture_output=True, text=True)
     assert bad.returncode == 2
     assert "did you mean 'robots.k_p'" in bad.stderr and "Traceback" not in bad.stderr
+
+
+def test_cli_check_reads_the_sweep_table_and_run_says_it_ignores_it(tmp_path):
+    exe = [sys.executable, "-m", "taichi_mas.cli"]
+    spec = Path("configs/sweep_showcase.toml")
+    ok = subprocess.run(exe + ["check", str(spec)], capture_output=True, text=True)
+    assert ok.returncode == 0 and "[sweep] ok — 96 members" in ok.stdout
+    bad = tmp_path / "typo.toml"
+    bad.write_text(spec.read_text().replace('"control.K_c"', '"control.Kc"'))
+    r = subprocess.run(exe + ["check", str(bad)], capture_output=True, text=True)
+    assert r.returncode == 2 and "did you mean 'control.K_c'" in r.stderr and "ok" not in r.stdout
+    r = subprocess.run(exe + ["run", str(spec), "--set", "time.T=0.01", "--no-render", "--quiet",
+                              "--out", str(tmp_path / "o")], capture_output=True, text=True)
+    assert r.returncode == 0 and "ignores: running its base scenario only" in r.stderr
+
+
+@pytest.mark.parametrize("cmd", ["check", "run"])
+def test_bad_ti_arch_is_named_without_a_traceback(tmp_path, cmd):
+    import os
+
+    env = dict(os.environ, TI_ARCH="gpuu")
+    args = [sys.executable, "-m", "taichi_mas.cli", cmd, PAPER]
+    if cmd == "run":
+        args += ["--set", "time.T=0.01", "--no-render", "--quiet", "--out", str(tmp_path)]
+    r = subprocess.run(args, capture_output=True, text=True, env=env)
+    assert r.returncode == 2 and "Traceback" not in r.stderr
+    assert "TI_ARCH='gpuu' is not one of cpu, gpu, cuda, vulkan; unset TI_ARCH" in r.stderr
 
 
 @pytest.mark.parametrize("how", [["--arch", "gpu"], ["TI_ARCH=cpu"], ["TI_ARCH=x64"]])

@@ -186,6 +186,10 @@ def reproduce(sc: Scenario, out: Path, quiet: bool = False, render: bool = True)
     gif = out / "cvt" / f"{sc.name}.gif"
     if gif.exists():
         shutil.move(str(gif), out / gif.name)
+        cvt = runs["cvt"].summary
+        if "render" in cvt:  # where it is now, for the summary.json beside it
+            cvt["render"]["path"] = str(out / gif.name)
+            write_json(out / "cvt" / "summary.json", cvt)
     table = claims(runs, sc)
     md = report_markdown(table, sc, runs, wall)
     (out / "report.md").write_text(md)

@@ -49,7 +49,17 @@ def summary_of(sim: Simulation, b: int, rows: np.ndarray) -> dict:
     }
     s.update(metrics.summarize(rows, sc))
     s["config"] = cfg.to_dict(sc)
+    s["config"]["source_file"] = shown_path(sc.source_file)
     return s
+
+
+def shown_path(p: str | Path) -> str:
+    """p relative to the working directory when it lies inside it (files
+    written into the repository name no one's home directory)."""
+    try:
+        return str(Path(p).resolve().relative_to(Path.cwd().resolve()))
+    except (ValueError, OSError):
+        return str(p)
 
 
 def save_snapshots(path: Path, sim: Simulation, snaps: dict) -> None:
@@ -109,6 +119,9 @@ def run_scenario(sc: cfg.Scenario, out: str | Path | None = None, quiet: bool = 
     return res
 
 
+MAX_LISTED_ROBOTS = 8  # more robots than this: one_screen names only the closest to an obstacle
+
+
 def one_screen(summary: dict, out: Path | None = None) -> str:
     """The summary a person reads after `taichi-mas run`."""
     s = summary
@@ -124,13 +137,19 @@ def one_screen(summary: dict, out: Path | None = None) -> str:
         f"{s['final_sensor_sum']:.4g} ({100 * s['final_over_peak']:.1f} % of peak), "
         f"monotone after peak: {s['monotone_after_peak']}",
         f"final mass      {s['final_mass']:.6g}",
-        "safe sensors    " + ", ".join(f"t={k}s {100 * v:.1f}%" for k, v in s["safe_fraction_at"].items()),
+        "safe sensors    " + (", ".join(f"t={k}s {100 * v:.1f}%" for k, v in s["safe_fraction_at"].items())
+                              or f"{100 * s['final_safe_fraction']:.1f}% at the end (T is under the first 1 s sample)"),
     ]
-    d = [x for x in s["min_obstacle_distance"] if x is not None]
+    d = [(i, x) for i, x in enumerate(s["min_obstacle_distance"]) if x is not None]
     if d:
-        lines.append("min obstacle d  " + ", ".join(
-            f"r{i + 1} {x:.4f}" for i, x in enumerate(s["min_obstacle_distance"]) if x is not None)
-            + f"; unavoidable-collision steps: {s['unavoidable_collision_steps']}")
+        tail = f"; unavoidable-collision steps: {s['unavoidable_collision_steps']}"
+        if len(d) <= MAX_LISTED_ROBOTS:
+            lines.append("min obstacle d  " + ", ".join(f"r{i + 1} {x:.4f}" for i, x in d) + tail)
+        else:  # a swarm: the worst robots and how many came inside an obstacle (per robot: summary.json)
+            worst = sorted(d, key=lambda ix: ix[1])[:3]
+            inside = sum(1 for _, x in d if x < 0)
+            lines.append("min obstacle d  " + ", ".join(f"r{i + 1} {x:.4f}" for i, x in worst)
+                         + f" (the 3 closest of {len(d)} robots; {inside} went inside an obstacle, d < 0)" + tail)
     if "render" in s:
         r = s["render"]
         lines.append(f"animation       {r['path']} ({r['frames']} frames, {r['bytes'] / 1e6:.2f} MB, "

@@ -8,10 +8,14 @@ a reading sits within round-off of a threshold, so they get half a sensor
 differences that FMA contraction or reduction order can cause across CPUs.
 """
 
+import re
+
 import pytest
 
 from taichi_mas import config
 from taichi_mas.paper import reproduce
+
+PAPER = "configs/paper_icma05.toml"
 
 
 @pytest.fixture(scope="module")
@@ -63,3 +67,39 @@ def test_regression_values(paper, mode):
         assert s["min_obstacle_distance"] == pytest.approx(want["min_obstacle_distance"], rel=1e-6)
         assert s["unavoidable_collision_steps"] == 0
         assert s["t_safe_90"] == pytest.approx(want["t_safe_90"], abs=1e-9)
+
+
+def test_one_screen_summary_stays_one_screen_for_a_swarm_and_a_short_run():
+    # 40 robots: only the three closest to the obstacle are named; T < 1 s:
+    # no safe-fraction sample yet, so the final value is shown instead
+    from taichi_mas.runner import MAX_LISTED_ROBOTS, one_screen, run_scenario
+
+    sc = config.load(PAPER, ["robots.layout=random", "robots.count=40", "time.T=0.2", "robots.t_react=0"])
+    s = run_scenario(sc, None, quiet=True, render=False).summary
+    text = one_screen(s)
+    assert len(text.splitlines()) <= 12
+    line = next(t for t in text.splitlines() if t.startswith("min obstacle d"))
+    d = s["min_obstacle_distance"]
+    closest = sorted(range(40), key=lambda i: d[i])[:3]
+    assert len(re.findall(r"\br\d+ ", line)) == 3 and all(f"r{i + 1} {d[i]:.4f}" in line for i in closest)
+    assert f"of 40 robots; {sum(x < 0 for x in d)} went inside" in line
+    safe = next(t for t in text.splitlines() if t.startswith("safe sensors"))
+    assert f"{100 * s['final_safe_fraction']:.1f}% at the end" in safe
+    assert MAX_LISTED_ROBOTS < 40
+    few = one_screen(run_scenario(config.load(PAPER, ["time.T=0.2"]), None, quiet=True, render=False).summary)
+    assert few.count("r4 ") == 1 and "closest" not in few
+
+
+def test_committed_paper_renders_match_the_current_config():
+    # renders/paper_icma05 is what `make demo` writes; a change of a default
+    # (or of the config) must come with a rerun, and the files must point at
+    # each other and at no one's home directory
+    import json
+    from pathlib import Path
+
+    s = json.loads(Path("renders/paper_icma05/cvt/summary.json").read_text())
+    assert Path(s["render"]["path"]).is_file()
+    assert not Path(s["config"]["source_file"]).is_absolute()
+    want = config.to_dict(config.load(PAPER))
+    want["source_file"] = s["config"]["source_file"]
+    assert s["config"] == want

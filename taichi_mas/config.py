@@ -267,7 +267,12 @@ def apply_override(data: dict, item: str, source: str = "--set") -> None:
     parts = key.split(".")
     typ = schema_type(key, source)
     value = _parse_value(raw.strip(), typ, key)
-    _coerce(typ, value, key, source)  # a wrong type is the --set's fault, not the file's: say so here
+    inner = _tuple_of_dataclass(typ) if parts[-1].isdigit() else None
+    # a wrong type is the --set's fault, not the file's: say so here
+    if inner is not None:  # sources.0={...}: one entry of a list of tables
+        _build(inner, value, key + ".", source)
+    else:
+        _coerce(typ, value, key, source)
     node = data
     for i, p in enumerate(parts[:-1]):
         if p.isdigit():  # sources.0.strength
@@ -277,6 +282,17 @@ def apply_override(data: dict, item: str, source: str = "--set") -> None:
             node = node[idx]
         else:
             node = node.setdefault(p, [] if parts[i + 1].isdigit() else {})
+    if parts[-1].isdigit():
+        idx = int(parts[-1])
+        if not isinstance(node, list) or idx > len(node):
+            raise ConfigError(f"--set {key}: there is no entry {idx} in {'.'.join(parts[:-1])} "
+                              f"(it has {len(node) if isinstance(node, list) else 0}; the next one is added as "
+                              f"{'.'.join(parts[:-1])}.{len(node) if isinstance(node, list) else 0})")
+        if idx == len(node):
+            node.append(value)
+        else:
+            node[idx] = value
+        return
     node[parts[-1]] = value
 
 
@@ -410,9 +426,12 @@ def _choice(src, key, val, choices):
         raise ConfigError(f"{src}: {key} = {val!r} is not one of {', '.join(map(repr, choices))}{hint}")
 
 
-def _positive(src, key, val, allow_zero=False):
-    if not math.isfinite(val) and val != INF or (val < 0 if allow_zero else val <= 0):
-        raise ConfigError(f"{src}: {key} = {val!r} must be {'>= 0' if allow_zero else '> 0'}")
+def _positive(src, key, val, allow_zero=False, finite=False):
+    """finite: inf is refused too (a length of the grid or the run, which
+    sizes arrays and step counts)."""
+    if not math.isfinite(val) and (finite or val != INF) or (val < 0 if allow_zero else val <= 0):
+        bound = ">= 0" if allow_zero else "> 0"
+        raise ConfigError(f"{src}: {key} = {val!r} must be {'finite and ' if not math.isfinite(val) else ''}{bound}")
 
 
 def _inside(src, key, pt, sc: Scenario):
@@ -429,10 +448,10 @@ def validate(sc: Scenario) -> None:
     for key in ("nx", "ny"):
         if getattr(g, key) < 3:
             raise ConfigError(f"{s}: grid.{key} = {getattr(g, key)} must be >= 3 (two boundary nodes and one inside)")
-    _positive(s, "grid.Lx", g.Lx)
-    _positive(s, "grid.Ly", g.Ly)
-    _positive(s, "time.T", sc.time.T)
-    _positive(s, "time.dt", sc.time.dt)
+    _positive(s, "grid.Lx", g.Lx, finite=True)
+    _positive(s, "grid.Ly", g.Ly, finite=True)
+    _positive(s, "time.T", sc.time.T, finite=True)
+    _positive(s, "time.dt", sc.time.dt, finite=True)
     if abs(sc.n_steps * sc.time.dt - sc.time.T) > 1e-9 * sc.time.T:
         raise ConfigError(f"{s}: time.T = {sc.time.T} is not a whole number of time.dt = {sc.time.dt}")
     _positive(s, "diffusion.k", sc.diffusion.k, allow_zero=True)

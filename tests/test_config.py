@@ -79,6 +79,17 @@ def test_overrides_are_typed_and_checked():
         config.load(PAPER, ["control.K_c"])
     with pytest.raises(ConfigError, match="there is no entry 3 in sources"):
         config.load(PAPER, ["sources.3.strength=1"])
+    # one entry of a list of tables, replaced or appended, checked against its table
+    sc = config.load(PAPER, ["sources.0={strength=2.0}", "sources.1={strength=1.0, position=[0.2, 0.3]}"])
+    assert [s.strength for s in sc.sources] == [2.0, 1.0] and sc.sources[1].position == (0.2, 0.3)
+    with pytest.raises(ConfigError, match=r"--set sources.0=\{x=0.5\}: unknown key 'sources.0.x'"):
+        config.load(PAPER, ["sources.0={x=0.5}"])
+    with pytest.raises(ConfigError, match="no entry 3 in sources .it has 1; the next one is added as sources.1"):
+        config.load(PAPER, ["sources.3={strength=1.0}"])
+    # lengths of the grid and the run must be finite (they size arrays and step counts)
+    for item in ("time.T=inf", "grid.Lx=inf", "time.dt=nan"):
+        with pytest.raises(ConfigError, match="must be finite and > 0"):
+            config.load(PAPER, [item])
     # a wrong type given with --set names the --set, not the file
     with pytest.raises(ConfigError, match=r"--set grid.nx=abc: grid.nx must be an integer, got 'abc'"):
         config.load(PAPER, ["grid.nx=abc"])
@@ -113,6 +124,17 @@ def test_cli_check_reads_the_sweep_table_and_run_says_it_ignores_it(tmp_path):
     r = subprocess.run(exe + ["run", str(spec), "--set", "time.T=0.01", "--no-render", "--quiet",
                               "--out", str(tmp_path / "o")], capture_output=True, text=True)
     assert r.returncode == 0 and "ignores: running its base scenario only" in r.stderr
+
+
+def test_bad_ti_arch_fails_every_init_not_only_the_first(monkeypatch):
+    from taichi_mas import runtime
+
+    monkeypatch.setenv("TI_ARCH", "gpuu")
+    for _ in range(2):
+        with pytest.raises(runtime.ArchError, match="TI_ARCH='gpuu'"):
+            runtime.arch_choice(pop=True)
+    monkeypatch.setenv("TI_ARCH", "x64")
+    assert runtime.arch_choice(pop=True) == "cpu" and "TI_ARCH" not in __import__("os").environ
 
 
 @pytest.mark.parametrize("cmd", ["check", "run"])

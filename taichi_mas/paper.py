@@ -21,7 +21,7 @@ import numpy as np
 from . import engine
 from .config import Scenario
 from .metrics import write_json
-from .runner import run_scenario
+from .runner import run_scenario, shown_path
 
 TARGET_FINAL_OVER_PEAK = 0.34  # paper Sec. V, Fig. 8
 
@@ -188,7 +188,7 @@ def reproduce(sc: Scenario, out: Path, quiet: bool = False, render: bool = True)
         shutil.move(str(gif), out / gif.name)
         cvt = runs["cvt"].summary
         if "render" in cvt:  # where it is now, for the summary.json beside it
-            cvt["render"]["path"] = str(out / gif.name)
+            cvt["render"]["path"] = shown_path(out / gif.name)
             write_json(out / "cvt" / "summary.json", cvt)
     table = claims(runs, sc)
     md = report_markdown(table, sc, runs, wall)

@@ -56,6 +56,8 @@ def summary_of(sim: Simulation, b: int, rows: np.ndarray) -> dict:
 def shown_path(p: str | Path) -> str:
     """p relative to the working directory when it lies inside it (files
     written into the repository name no one's home directory)."""
+    if not str(p) or str(p).startswith("<"):  # no file: "", "<dict>"
+        return str(p)
     try:
         return str(Path(p).resolve().relative_to(Path.cwd().resolve()))
     except (ValueError, OSError):

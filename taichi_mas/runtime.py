@@ -58,7 +58,7 @@ class ArchError(ValueError):
 def arch_choice(arch: str | None = None, pop: bool = False) -> str:
     """The arch asked for: the flag, else ``TI_ARCH`` (ours or Taichi's
     x64/arm64), else cpu. pop: take TI_ARCH out of the environment."""
-    env = os.environ.pop("TI_ARCH", None) if pop else os.environ.get("TI_ARCH")
+    env = os.environ.get("TI_ARCH")
     if env:
         env = {"x64": "cpu", "arm64": "cpu"}.get(env, env)
     chosen = arch or env or "cpu"
@@ -66,6 +66,8 @@ def arch_choice(arch: str | None = None, pop: bool = False) -> str:
         where = f"--arch {arch!r}" if arch else f"the environment variable TI_ARCH={env!r}"
         fix = "" if arch else "; unset TI_ARCH or set it to one of those"
         raise ArchError(f"{where} is not one of {', '.join(ARCHES)}{fix}")
+    if pop:  # only once checked: a bad value must fail every init, not just the first
+        os.environ.pop("TI_ARCH", None)
     return chosen
 
 
@@ -104,8 +106,9 @@ def init(arch: str | None = None, precision: str = "f64", seed: int = 0,
     # it, kernels met a moment ago recompiled (a 9 s first run of a cached
     # shape). 1 GiB keeps the bench, the tests and the configs warm together
     kw = dict(default_fp=fp, default_ip=ti.i32, random_seed=seed, cfg_optimization=False,
-              offline_cache=offline_cache, offline_cache_max_size_of_files=OFFLINE_CACHE_BYTES,
-              log_level=ti.WARN if quiet else ti.INFO)
+              offline_cache=offline_cache, log_level=ti.WARN if quiet else ti.INFO)
+    if "TI_OFFLINE_CACHE_MAX_SIZE_OF_FILES" not in os.environ:  # the user's own cap wins
+        kw["offline_cache_max_size_of_files"] = OFFLINE_CACHE_BYTES
     if arch == "gpu":
         # Taichi 1.7's own ti.gpu probe segfaults where libcuda is missing;
         # pick the backend whose driver library is there, else the CPU

@@ -103,3 +103,13 @@ def test_committed_paper_renders_match_the_current_config():
     want = config.to_dict(config.load(PAPER))
     want["source_file"] = s["config"]["source_file"]
     assert s["config"] == want
+
+
+def test_shown_paths_are_relative_inside_the_working_directory_only():
+    import os
+
+    from taichi_mas.runner import shown_path
+
+    assert shown_path(os.path.abspath(PAPER)) == PAPER
+    assert shown_path("/etc/hostname") == "/etc/hostname"
+    assert shown_path("") == "" and shown_path("<dict>") == "<dict>"  # no file: left as it is

@@ -12,8 +12,8 @@ from dataclasses import dataclass
 log = logging.getLogger("taichi_mas")
 
 ARCHES = ("cpu", "gpu", "cuda", "vulkan")
-OFFLINE_CACHE_BYTES = 1 << 30
 PRECISIONS = ("f32", "f64")
+OFFLINE_CACHE_BYTES = 1 << 30  # see init
 
 
 @dataclass(frozen=True)
@@ -101,12 +101,12 @@ def init(arch: str | None = None, precision: str = "f64", seed: int = 0,
     # dead stores) before LLVM's, which does the same again. Off, the fused
     # driver compiled in 1.9 s instead of 3.8 s and no row of `taichi-mas bench
     # --quick` ran slower (paper 9.36 vs 9.22 ms, stencil and Lloyd within noise)
+    kw = dict(default_fp=fp, default_ip=ti.i32, random_seed=seed, cfg_optimization=False,
+              offline_cache=offline_cache, log_level=ti.WARN if quiet else ti.INFO)
     # offline cache: Taichi's default cap, 100 MB with LRU cleaning, holds
     # about what one test run compiles (26 MB) plus a few large scenarios; past
     # it, kernels met a moment ago recompiled (a 9 s first run of a cached
     # shape). 1 GiB keeps the bench, the tests and the configs warm together
-    kw = dict(default_fp=fp, default_ip=ti.i32, random_seed=seed, cfg_optimization=False,
-              offline_cache=offline_cache, log_level=ti.WARN if quiet else ti.INFO)
     if "TI_OFFLINE_CACHE_MAX_SIZE_OF_FILES" not in os.environ:  # the user's own cap wins
         kw["offline_cache_max_size_of_files"] = OFFLINE_CACHE_BYTES
     if arch == "gpu":

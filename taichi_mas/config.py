@@ -267,12 +267,17 @@ def apply_override(data: dict, item: str, source: str = "--set") -> None:
     parts = key.split(".")
     typ = schema_type(key, source)
     value = _parse_value(raw.strip(), typ, key)
-    inner = _tuple_of_dataclass(typ) if parts[-1].isdigit() else None
-    # a wrong type is the --set's fault, not the file's: say so here
-    if inner is not None:  # sources.0={...}: one entry of a list of tables
-        _build(inner, value, key + ".", source)
-    else:
+    # one entry of a list (sources.0={...}, robots.positions.1=[0.2, 0.3]) is
+    # checked as an entry; a wrong type is the --set's fault, not the file's
+    elem = None
+    if parts[-1].isdigit() and typing.get_origin(typ) is tuple and typing.get_args(typ)[-1] is Ellipsis:
+        elem = typing.get_args(typ)[0]
+    if elem is None:
         _coerce(typ, value, key, source)
+    elif is_dataclass(elem):
+        _build(elem, value, key + ".", source)
+    else:
+        _coerce(elem, value, key, source)
     node = data
     for i, p in enumerate(parts[:-1]):
         if p.isdigit():  # sources.0.strength
@@ -282,18 +287,17 @@ def apply_override(data: dict, item: str, source: str = "--set") -> None:
             node = node[idx]
         else:
             node = node.setdefault(p, [] if parts[i + 1].isdigit() else {})
-    if parts[-1].isdigit():
-        idx = int(parts[-1])
-        if not isinstance(node, list) or idx > len(node):
-            raise ConfigError(f"--set {key}: there is no entry {idx} in {'.'.join(parts[:-1])} "
-                              f"(it has {len(node) if isinstance(node, list) else 0}; the next one is added as "
-                              f"{'.'.join(parts[:-1])}.{len(node) if isinstance(node, list) else 0})")
-        if idx == len(node):
-            node.append(value)
-        else:
-            node[idx] = value
+    if elem is None:
+        node[parts[-1]] = value
         return
-    node[parts[-1]] = value
+    idx, n, where = int(parts[-1]), len(node), ".".join(parts[:-1])  # node: the list (setdefault above)
+    if idx > n:
+        raise ConfigError(f"--set {key}: there is no entry {idx} in {where} "
+                          f"(it has {n}; the next one is added as {where}.{n})")
+    if idx == n:
+        node.append(value)
+    else:
+        node[idx] = value
 
 
 def schema_type(key: str, source: str = "--set"):

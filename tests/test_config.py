@@ -82,6 +82,10 @@ def test_overrides_are_typed_and_checked():
     # one entry of a list of tables, replaced or appended, checked against its table
     sc = config.load(PAPER, ["sources.0={strength=2.0}", "sources.1={strength=1.0, position=[0.2, 0.3]}"])
     assert [s.strength for s in sc.sources] == [2.0, 1.0] and sc.sources[1].position == (0.2, 0.3)
+    sc = config.load(PAPER, ["robots.positions.0=[0.1, 0.2]"])  # an entry of a plain list too
+    assert sc.robot_positions[0] == (0.1, 0.2) and sc.n_robots == 4
+    with pytest.raises(ConfigError, match=r"robots.positions.0 must have 2 entries, got 1"):
+        config.load(PAPER, ["robots.positions.0=[0.1]"])
     with pytest.raises(ConfigError, match=r"--set sources.0=\{x=0.5\}: unknown key 'sources.0.x'"):
         config.load(PAPER, ["sources.0={x=0.5}"])
     with pytest.raises(ConfigError, match="no entry 3 in sources .it has 1; the next one is added as sources.1"):

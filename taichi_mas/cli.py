@@ -8,6 +8,7 @@ import sys
 from pathlib import Path
 
 from . import config as cfg
+from . import runtime
 
 PAPER_CONFIG = Path(__file__).resolve().parent.parent / "configs" / "paper_icma05.toml"
 
@@ -78,11 +79,7 @@ def main(argv=None) -> int:
     except cfg.ConfigError as e:
         print(f"config error: {e}", file=sys.stderr)
         return 2
-    except ValueError as e:
-        from .runtime import ArchError
-
-        if not isinstance(e, ArchError):
-            raise
+    except runtime.ArchError as e:
         print(f"error: {e}", file=sys.stderr)
         return 2
     except KeyboardInterrupt:
@@ -100,8 +97,6 @@ def main(argv=None) -> int:
 
 def _dispatch(args) -> int:
     import warnings
-
-    from . import runtime
 
     if args.cmd == "check":
         sc = cfg.load(args.config, args.overrides)

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import argparse
 import logging
+import os
 import sys
 from pathlib import Path
 
@@ -11,6 +12,34 @@ from . import config as cfg
 from . import runtime
 
 PAPER_CONFIG = Path(__file__).resolve().parent.parent / "configs" / "paper_icma05.toml"
+
+
+class OutputError(ValueError):
+    """An output path that cannot be written; the message names it and the fix."""
+
+
+def prepare_out(path: str | Path, flag: str = "--out", is_file: bool = False) -> Path:
+    """Create the output folder (or a file's folder) and prove it writable,
+    before any work: a run must not compute for minutes and then fail on its
+    first write."""
+    path = Path(path)
+    folder = path.parent if is_file else path
+    if is_file and path.is_dir():
+        raise OutputError(f"{flag} {path}: is a folder; name a file, e.g. {flag} {path / 'results.json'}")
+    for p in [folder, *folder.parents]:
+        if p.exists() and not p.is_dir():
+            what = "is a file" if p == folder else f"lies inside {p}, which is a file"
+            raise OutputError(f"{flag} {path}: {what}; name a folder, e.g. {flag} {p.parent / (p.name + '_out')}")
+        if p.exists():
+            break
+    try:
+        folder.mkdir(parents=True, exist_ok=True)
+        probe = folder / f".taichi-mas-write-test-{os.getpid()}"
+        probe.write_bytes(b"")
+        probe.unlink()
+    except OSError as e:
+        raise OutputError(f"{flag} {path}: cannot write there ({e.strerror}); choose a writable folder") from None
+    return path
 
 
 def _common(p: argparse.ArgumentParser, arch=True):
@@ -79,7 +108,7 @@ def main(argv=None) -> int:
     except cfg.ConfigError as e:
         print(f"config error: {e}", file=sys.stderr)
         return 2
-    except runtime.ArchError as e:
+    except (runtime.ArchError, OutputError) as e:
         print(f"error: {e}", file=sys.stderr)
         return 2
     except KeyboardInterrupt:
@@ -117,10 +146,10 @@ def _dispatch(args) -> int:
         if sc.sweep:
             warnings.warn(f"{args.config} has a [sweep] table, which `taichi-mas run` ignores: running its base "
                           f"scenario only (`taichi-mas sweep {args.config} --out DIR` runs the members)")
+        out = prepare_out(args.out or Path("out") / Path(args.config).stem)
         runtime.init(args.arch, args.precision, seed=sc.run.seed)
         from .runner import one_screen, run_scenario
 
-        out = Path(args.out or Path("out") / Path(args.config).stem)
         res = run_scenario(sc, out, quiet=args.quiet, render=False if args.no_render else None)
         if not args.quiet:
             print(one_screen(res.summary, out))
@@ -129,6 +158,8 @@ def _dispatch(args) -> int:
         from .paper import reproduce
 
         sc = cfg.load(args.config, args.overrides)
+        if not args.calibrate:  # which writes nothing
+            prepare_out(args.out)
         runtime.init(args.arch, args.precision, seed=sc.run.seed)
         if args.calibrate:
             from .paper import calibrate
@@ -157,9 +188,13 @@ def _dispatch(args) -> int:
 
         # a quick run must not overwrite the committed full matrix
         out = args.out or ("benchmarks/quick.json" if args.quick else "benchmarks/results.json")
-        return bench_main(quick=args.quick, out=Path(out), arch=args.arch)
+        return bench_main(quick=args.quick, out=prepare_out(out, is_file=True), arch=args.arch)
     if args.cmd == "sweep":
+        from .sweep import load_spec
         from .sweep import main as sweep_main
+
+        load_spec(args.spec, args.overrides)  # a bad spec is named before the folder is made
+        prepare_out(args.out)
 
         return sweep_main(args)
     raise AssertionError(args.cmd)

@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import difflib
 import math
+import re
 import tomllib
 import typing
 from dataclasses import dataclass, field, fields, is_dataclass, replace
@@ -19,7 +20,15 @@ INF = math.inf
 
 
 class ConfigError(ValueError):
-    """A scenario config that cannot run; the message says what to change."""
+    """A scenario config that cannot run; the message says what to change.
+
+    key: the dotted key(s) whose value is at fault (``robots.positions[2]``
+    counts as ``robots.positions.2``), so that a --set that gave one of them
+    is named instead of the file."""
+
+    def __init__(self, message: str, key: str | tuple[str, ...] = ()):
+        super().__init__(message)
+        self.keys = (key,) if isinstance(key, str) else tuple(key)
 
 
 # --- the schema -------------------------------------------------------------
@@ -246,8 +255,30 @@ def from_dict(data: dict, overrides: typing.Sequence[str] = (), source: str = "<
         apply_override(data, item, f"{source} --set {item}")
     sc = _build(Scenario, data, "", source)
     sc = replace(sc, source_file=source)
-    validate(sc)
+    try:
+        validate(sc)
+    except ConfigError as e:
+        item = _override_at_fault(e.keys, overrides)
+        if item is None or not str(e).startswith(f"{source}: "):
+            raise
+        raise ConfigError(f"{source} --set {item}: {str(e)[len(source) + 2:]}", key=e.keys) from None
     return sc
+
+
+def _dotted(key: str) -> str:
+    """robots.positions[2] (robot 3) -> robots.positions.2"""
+    return re.sub(r"\[(\d+)\]", r".\1", key.split(" ")[0])
+
+
+def _override_at_fault(keys, overrides) -> str | None:
+    """The last --set that gave one of keys (or a table above or an entry
+    below one), else None (the file's own value is at fault)."""
+    for item in reversed(list(overrides)):
+        o = _dotted(item.split("=", 1)[0].strip())
+        for k in map(_dotted, keys):
+            if o == k or o.startswith(k + ".") or k.startswith(o + "."):
+                return item
+    return None
 
 
 def _deepcopy(d):
@@ -283,7 +314,11 @@ def apply_override(data: dict, item: str, source: str = "--set") -> None:
         if p.isdigit():  # sources.0.strength
             idx = int(p)
             if not isinstance(node, list) or idx >= len(node):
-                raise ConfigError(f"--set {key}: there is no entry {idx} in {'.'.join(parts[:i])}")
+                where = ".".join(parts[:i])
+                n = len(node) if isinstance(node, list) else 0
+                have = f"it has {n}: {where}.0 .. {where}.{n - 1}" if n > 1 else \
+                    f"it has one: {where}.0" if n == 1 else "it has none"
+                raise ConfigError(f"--set {key}: there is no entry {idx} in {where} ({have})")
             node = node[idx]
         else:
             node = node.setdefault(p, [] if parts[i + 1].isdigit() else {})
@@ -427,7 +462,7 @@ def _choice(src, key, val, choices):
     if val not in choices:
         near = difflib.get_close_matches(val, choices, n=1, cutoff=0.4)
         hint = f"; did you mean {near[0]!r}?" if near else ""
-        raise ConfigError(f"{src}: {key} = {val!r} is not one of {', '.join(map(repr, choices))}{hint}")
+        raise ConfigError(f"{src}: {key} = {val!r} is not one of {', '.join(map(repr, choices))}{hint}", key=key)
 
 
 def _positive(src, key, val, allow_zero=False, finite=False):
@@ -435,14 +470,17 @@ def _positive(src, key, val, allow_zero=False, finite=False):
     sizes arrays and step counts)."""
     if not math.isfinite(val) and (finite or val != INF) or (val < 0 if allow_zero else val <= 0):
         bound = ">= 0" if allow_zero else "> 0"
-        raise ConfigError(f"{src}: {key} = {val!r} must be {'finite and ' if not math.isfinite(val) else ''}{bound}")
+        raise ConfigError(f"{src}: {key} = {val!r} must be {'finite and ' if not math.isfinite(val) else ''}{bound}",
+                          key=key)
 
 
-def _inside(src, key, pt, sc: Scenario):
+def _inside(src, key, pt, sc: Scenario, keys=()):
+    """keys: the config keys that place pt, when key (a description) is not one."""
     x, y = pt
     if not (0 <= x <= sc.grid.Lx and 0 <= y <= sc.grid.Ly):
         raise ConfigError(f"{src}: {key} = ({x}, {y}) lies outside the domain "
-                          f"[0, {sc.grid.Lx}] x [0, {sc.grid.Ly}]; move it inside or enlarge grid.Lx/grid.Ly")
+                          f"[0, {sc.grid.Lx}] x [0, {sc.grid.Ly}]; move it inside or enlarge grid.Lx/grid.Ly",
+                          key=(*(keys or (key,)), "grid.Lx", "grid.Ly"))
 
 
 def validate(sc: Scenario) -> None:
@@ -451,44 +489,45 @@ def validate(sc: Scenario) -> None:
     g = sc.grid
     for key in ("nx", "ny"):
         if getattr(g, key) < 3:
-            raise ConfigError(f"{s}: grid.{key} = {getattr(g, key)} must be >= 3 (two boundary nodes and one inside)")
+            raise ConfigError(f"{s}: grid.{key} = {getattr(g, key)} must be >= 3 (two boundary nodes and one inside)", key=f"grid.{key}")
     _positive(s, "grid.Lx", g.Lx, finite=True)
     _positive(s, "grid.Ly", g.Ly, finite=True)
     _positive(s, "time.T", sc.time.T, finite=True)
     _positive(s, "time.dt", sc.time.dt, finite=True)
     if abs(sc.n_steps * sc.time.dt - sc.time.T) > 1e-9 * sc.time.T:
-        raise ConfigError(f"{s}: time.T = {sc.time.T} is not a whole number of time.dt = {sc.time.dt}")
+        raise ConfigError(f"{s}: time.T = {sc.time.T} is not a whole number of time.dt = {sc.time.dt}", key=("time.T", "time.dt"))
     _positive(s, "diffusion.k", sc.diffusion.k, allow_zero=True)
     if sc.time.substeps < 0:
-        raise ConfigError(f"{s}: time.substeps = {sc.time.substeps} must be >= 0 (0 = automatic)")
+        raise ConfigError(f"{s}: time.substeps = {sc.time.substeps} must be >= 0 (0 = automatic)", key=f"time.substeps")
     if sc.time.substeps:
         lam = sc.diffusion.k * (sc.time.dt / sc.time.substeps) * (1 / sc.hx ** 2 + 1 / sc.hy ** 2)
         if lam > 0.5:
             raise ConfigError(
                 f"{s}: time.substeps = {sc.time.substeps} is unstable: k*dt_s*(1/hx^2+1/hy^2) = {lam:.4g} "
                 f"> 1/2 (spec 2). Use time.substeps >= {math.ceil(lam * sc.time.substeps / 0.5)} "
-                f"or 0 for the automatic {sc.stable_substeps()}")
+                f"or 0 for the automatic {sc.stable_substeps()}",
+                key=("time.substeps", "time.dt", "diffusion.k", "grid.nx", "grid.ny", "grid.Lx", "grid.Ly"))
     for name in ("x0", "x1", "y0", "y1"):
         side = getattr(sc.boundary, name)
         _choice(s, f"boundary.{name}.type", side.type, CHOICES["boundary.*.type"])
         for a in ("C", "C1", "C2"):
             if not math.isfinite(getattr(side, a)):
-                raise ConfigError(f"{s}: boundary.{name}.{a} must be finite")
+                raise ConfigError(f"{s}: boundary.{name}.{a} must be finite", key=f"boundary.{name}.{a}")
     ini = sc.initial
     _choice(s, "initial.type", ini.type, CHOICES["initial.type"])
     if ini.type == "gaussian":
         _positive(s, "initial.sigma", ini.sigma)
     if ini.type == "file":
         if not ini.path:
-            raise ConfigError(f"{s}: initial.type = 'file' needs initial.path (a .npy of shape ({g.nx}, {g.ny}))")
+            raise ConfigError(f"{s}: initial.type = 'file' needs initial.path (a .npy of shape ({g.nx}, {g.ny}))", key=("initial.type", "initial.path"))
     for i, src in enumerate(sc.sources):
         k = f"sources.{i}"
         _choice(s, f"{k}.profile", src.profile, CHOICES["sources.*.profile"])
         if not math.isfinite(src.strength):
-            raise ConfigError(f"{s}: {k}.strength must be finite")
+            raise ConfigError(f"{s}: {k}.strength must be finite", key=f"{k}.strength")
         _positive(s, f"{k}.decay", src.decay, allow_zero=True)
         if not src.t_off > src.t_on:
-            raise ConfigError(f"{s}: {k}: t_off = {src.t_off} must be after t_on = {src.t_on}")
+            raise ConfigError(f"{s}: {k}: t_off = {src.t_off} must be after t_on = {src.t_on}", key=f"{k}")
         _inside(s, f"{k}.position", src.position, sc)
         for j, w in enumerate(src.waypoints):
             _inside(s, f"{k}.waypoints[{j}]", w, sc)
@@ -497,28 +536,31 @@ def validate(sc: Scenario) -> None:
     _choice(s, "sensors.layout", se.layout, CHOICES["sensors.layout"])
     if se.layout == "mesh":
         if se.nx < 1 or se.ny < 1:
-            raise ConfigError(f"{s}: sensors.nx and sensors.ny must be >= 1")
-        _inside(s, "sensors.x_range/y_range (first corner)", (se.x_range[0], se.y_range[0]), sc)
-        _inside(s, "sensors.x_range/y_range (last corner)", (se.x_range[1], se.y_range[1]), sc)
+            raise ConfigError(f"{s}: sensors.nx and sensors.ny must be >= 1", key=("sensors.nx", "sensors.ny"))
+        _inside(s, "sensors.x_range/y_range (first corner)", (se.x_range[0], se.y_range[0]), sc,
+                ("sensors.x_range", "sensors.y_range"))
+        _inside(s, "sensors.x_range/y_range (last corner)", (se.x_range[1], se.y_range[1]), sc,
+                ("sensors.x_range", "sensors.y_range"))
     if se.layout == "nodes" and se.stride < 1:
-        raise ConfigError(f"{s}: sensors.stride = {se.stride} must be >= 1")
+        raise ConfigError(f"{s}: sensors.stride = {se.stride} must be >= 1", key=f"sensors.stride")
     if se.layout == "list":
         if not se.points:
-            raise ConfigError(f"{s}: sensors.layout = 'list' needs sensors.points = [[x, y], ...]")
+            raise ConfigError(f"{s}: sensors.layout = 'list' needs sensors.points = [[x, y], ...]", key=("sensors.layout", "sensors.points"))
         for j, p in enumerate(se.points):
             _inside(s, f"sensors.points[{j}]", p, sc)
     _positive(s, "sensors.noise_std", se.noise_std, allow_zero=True)
     if not se.safe_min <= se.safe_max:
-        raise ConfigError(f"{s}: sensors.safe_min must be <= sensors.safe_max")
+        raise ConfigError(f"{s}: sensors.safe_min must be <= sensors.safe_max", key=("sensors.safe_min", "sensors.safe_max"))
     r = sc.robots
     _choice(s, "robots.layout", r.layout, CHOICES["robots.layout"])
     if r.layout != "list" and r.count < 1:
-        raise ConfigError(f"{s}: robots.layout = {r.layout!r} needs robots.count >= 1")
+        raise ConfigError(f"{s}: robots.layout = {r.layout!r} needs robots.count >= 1", key=("robots.layout", "robots.count"))
     if r.layout == "list" and r.count and r.count != len(r.positions):
         raise ConfigError(f"{s}: robots.count = {r.count} but robots.positions lists {len(r.positions)}; "
-                          "drop robots.count or use robots.layout = 'grid' | 'random'")
+                          "drop robots.count or use robots.layout = 'grid' | 'random'", key=("robots.count", "robots.positions", "robots.layout"))
     for j, p in enumerate(sc.robot_positions):
-        _inside(s, f"robots.positions[{j}] (robot {j + 1})", p, sc)
+        _inside(s, f"robots.positions[{j}] (robot {j + 1})", p, sc,
+                ("robots.positions", "robots.layout", "robots.count", "robots.seed"))
     for a in ("k_p", "k_v"):
         _positive(s, f"robots.{a}", getattr(r, a), allow_zero=True)
     _positive(s, "robots.a_max", r.a_max)
@@ -528,22 +570,22 @@ def validate(sc: Scenario) -> None:
     _positive(s, "control.K_c", c.K_c, allow_zero=True)
     _positive(s, "control.period", c.period)
     if abs(sc.period_steps * sc.time.dt - c.period) > 1e-9 or sc.period_steps < 1:
-        raise ConfigError(f"{s}: control.period = {c.period} must be a whole multiple of time.dt = {sc.time.dt}")
+        raise ConfigError(f"{s}: control.period = {c.period} must be a whole multiple of time.dt = {sc.time.dt}", key=("control.period", "time.dt"))
     v = sc.voronoi
     _choice(s, "voronoi.model", v.model, CHOICES["voronoi.model"])
     n = sc.n_robots
     if len(v.comm_radius) not in (1, max(n, 1)):
-        raise ConfigError(f"{s}: voronoi.comm_radius has {len(v.comm_radius)} values; give one, or one per robot ({n})")
+        raise ConfigError(f"{s}: voronoi.comm_radius has {len(v.comm_radius)} values; give one, or one per robot ({n})", key=("voronoi.comm_radius", "robots"))
     for j, R in enumerate(v.comm_radius):
         _positive(s, f"voronoi.comm_radius[{j}]", R)
     if v.max_overlap < 1 or v.max_neighbours < 1:
-        raise ConfigError(f"{s}: voronoi.max_overlap and voronoi.max_neighbours must be >= 1")
+        raise ConfigError(f"{s}: voronoi.max_overlap and voronoi.max_neighbours must be >= 1", key=("voronoi.max_overlap", "voronoi.max_neighbours"))
     if n and se.layout == "none" and c.mode != "uncontrolled":
-        raise ConfigError(f"{s}: robots need sensors: set sensors.layout, or control.mode = 'uncontrolled'")
+        raise ConfigError(f"{s}: robots need sensors: set sensors.layout, or control.mode = 'uncontrolled'", key=("robots", "sensors.layout", "control.mode"))
     for i, ob in enumerate(sc.obstacles):
         k = f"obstacles.{i}"
         if not ob.waypoints:
-            raise ConfigError(f"{s}: {k}.waypoints needs at least one point [[x, y], ...]")
+            raise ConfigError(f"{s}: {k}.waypoints needs at least one point [[x, y], ...]", key=f"{k}.waypoints")
         for j, w in enumerate(ob.waypoints):
             _inside(s, f"{k}.waypoints[{j}]", w, sc)
         _positive(s, f"{k}.speed", ob.speed, allow_zero=True)
@@ -554,17 +596,17 @@ def validate(sc: Scenario) -> None:
     _choice(s, "render.format", rd.format, CHOICES["render.format"])
     for a in ("stride", "width", "height", "max_view"):
         if getattr(rd, a) < 1:
-            raise ConfigError(f"{s}: render.{a} must be >= 1")
+            raise ConfigError(f"{s}: render.{a} must be >= 1", key=f"render.{a}")
     if rd.width < 64 or rd.height < 64:
-        raise ConfigError(f"{s}: render.width and render.height must be >= 64 pixels")
+        raise ConfigError(f"{s}: render.width and render.height must be >= 64 pixels", key=("render.width", "render.height"))
     _positive(s, "render.fps", rd.fps)
     if not 2 <= rd.palette_colors <= 256:
-        raise ConfigError(f"{s}: render.palette_colors must be in 2..256")
+        raise ConfigError(f"{s}: render.palette_colors must be in 2..256", key=f"render.palette_colors")
     _choice(s, "run.engine", sc.run.engine, CHOICES["run.engine"])
     if not 1 <= sc.run.fuse_substeps <= 16:
-        raise ConfigError(f"{s}: run.fuse_substeps = {sc.run.fuse_substeps} must be in 1..16")
+        raise ConfigError(f"{s}: run.fuse_substeps = {sc.run.fuse_substeps} must be in 1..16", key=f"run.fuse_substeps")
     if sc.run.chunk_steps < 0:
-        raise ConfigError(f"{s}: run.chunk_steps must be >= 0 (0 = automatic)")
+        raise ConfigError(f"{s}: run.chunk_steps must be >= 0 (0 = automatic)", key=f"run.chunk_steps")
 
 
 def to_dict(sc: Scenario) -> dict:

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import contextlib
+import io
 import logging
 import os
 import platform
@@ -14,6 +16,11 @@ log = logging.getLogger("taichi_mas")
 ARCHES = ("cpu", "gpu", "cuda", "vulkan")
 PRECISIONS = ("f32", "f64")
 OFFLINE_CACHE_BYTES = 1 << 30  # see init
+# Taichi's Vulkan backend compiles kernels to SPIR-V, which in Taichi 1.7 has no
+# 64-bit exp, log or trig: the source profile, the sensor noise and the renderer
+# stop with a compiler error there, so Vulkan is refused up front instead
+VULKAN_UNSUPPORTED = ("taichi-mas does not run on Vulkan yet (Taichi 1.7's SPIR-V has no 64-bit exp, log "
+                      "or trig functions, which the kernels use)")
 
 
 @dataclass(frozen=True)
@@ -25,6 +32,7 @@ class Runtime:
     precision: str
     seed: int
     device: str
+    fast_math: bool = False  # True only where asked for (the bench's fast-math row)
 
 
 _current: Runtime | None = None
@@ -72,7 +80,7 @@ def arch_choice(arch: str | None = None, pop: bool = False) -> str:
 
 
 def init(arch: str | None = None, precision: str = "f64", seed: int = 0,
-         offline_cache: bool = True, quiet: bool = True) -> Runtime:
+         offline_cache: bool = True, quiet: bool = True, fast_math: bool = False) -> Runtime:
     """Initialise Taichi once per process.
 
     arch: CLI flag, else ``TI_ARCH``, else ``cpu``. ``gpu`` falls back to the
@@ -83,7 +91,8 @@ def init(arch: str | None = None, precision: str = "f64", seed: int = 0,
     arch = arch_choice(arch, pop=True)  # Taichi reads TI_ARCH too, and knows no "cpu" or "gpu"
     if precision not in PRECISIONS:
         raise ValueError(f"--precision {precision!r} is not one of {', '.join(PRECISIONS)}")
-    if _current and (_current.requested_arch, _current.precision, _current.seed) == (arch, precision, seed):
+    if _current and (_current.requested_arch, _current.precision, _current.seed, _current.fast_math) == \
+            (arch, precision, seed, fast_math):
         return _current
 
     import taichi as ti
@@ -101,29 +110,41 @@ def init(arch: str | None = None, precision: str = "f64", seed: int = 0,
     # dead stores) before LLVM's, which does the same again. Off, the fused
     # driver compiled in 1.9 s instead of 3.8 s and no row of `taichi-mas bench
     # --quick` ran slower (paper 9.36 vs 9.22 ms, stencil and Lloyd within noise)
+    # fast_math=False: with Taichi's default (True) LLVM may contract a*b+c
+    # into an FMA and reassociate sums, and does so differently per kernel and
+    # per CPU; the serial (B = 1) and batched kernels then differed by 2e-16 on
+    # an AVX-512 Xeon and not on an AMD EPYC. Strict IEEE order makes a batch
+    # member equal its single run, and a run equal its rerun, on any x86-64
     kw = dict(default_fp=fp, default_ip=ti.i32, random_seed=seed, cfg_optimization=False,
-              offline_cache=offline_cache, log_level=ti.WARN if quiet else ti.INFO)
+              fast_math=fast_math, offline_cache=offline_cache, log_level=ti.WARN if quiet else ti.INFO)
     # offline cache: Taichi's default cap, 100 MB with LRU cleaning, holds
     # about what one test run compiles (26 MB) plus a few large scenarios; past
     # it, kernels met a moment ago recompiled (a 9 s first run of a cached
     # shape). 1 GiB keeps the bench, the tests and the configs warm together
     if "TI_OFFLINE_CACHE_MAX_SIZE_OF_FILES" not in os.environ:  # the user's own cap wins
         kw["offline_cache_max_size_of_files"] = OFFLINE_CACHE_BYTES
+    if arch == "vulkan":
+        raise ArchError(f"--arch vulkan: {VULKAN_UNSUPPORTED}; use --arch cpu, or --arch cuda on an NVIDIA GPU")
+    fallback_why = ""
     if arch == "gpu":
-        # Taichi 1.7's own ti.gpu probe segfaults where libcuda is missing;
-        # pick the backend whose driver library is there, else the CPU
-        arch_t = "cuda" if _has_library("cuda") else "vulkan" if _has_library("vulkan") else "cpu"
+        # Taichi 1.7's own ti.gpu probe segfaults where libcuda is missing:
+        # pick CUDA where its driver library is there, else the CPU
+        arch_t = "cuda" if _has_library("cuda") else "cpu"
+        if arch_t == "cpu":
+            fallback_why = "no CUDA driver (libcuda) found" + (
+                f"; the Vulkan driver found here is not used: {VULKAN_UNSUPPORTED}" if _has_library("vulkan") else "")
     else:
         arch_t = arch
     target = {"cpu": ti.cpu, "cuda": ti.cuda, "vulkan": ti.vulkan}[arch_t]
     _plain_source_positions(ti)
-    ti.init(arch=target, **kw)
+    with contextlib.redirect_stdout(io.StringIO()):  # Taichi prints "[Taichi] Starting on arch=..." each time
+        ti.init(arch=target, **kw)
     actual = _arch_name(ti.lang.impl.current_cfg().arch)
     if arch != "cpu" and actual in ("x64", "arm64"):
-        warnings.warn(f"--arch {arch}: no GPU backend could start here; running on the CPU ({actual})",
-                      RuntimeWarning, stacklevel=2)
+        why = fallback_why or f"the {arch_t} backend could not start"
+        warnings.warn(f"--arch {arch}: {why}; running on the CPU ({actual})", RuntimeWarning, stacklevel=2)
     _current = Runtime(arch=actual, requested_arch=arch, precision=precision, seed=seed,
-                       device=_device_name(actual))
+                       device=_device_name(actual), fast_math=fast_math)
     log.info("taichi initialised: %s", _current)
     return _current
 

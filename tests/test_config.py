@@ -154,30 +154,6 @@ def test_bad_ti_arch_is_named_without_a_traceback(tmp_path, cmd):
     assert "TI_ARCH='gpuu' is not one of cpu, gpu, cuda, vulkan; unset TI_ARCH" in r.stderr
 
 
-@pytest.mark.parametrize("how", [["--arch", "gpu"], ["TI_ARCH=cpu"], ["TI_ARCH=x64"]])
-def test_arch_choice_never_crashes(tmp_path, how):
-    # --arch gpu falls back to the CPU with one warning where no GPU driver is
-    # found (Taichi's own ti.gpu probe segfaults there); TI_ARCH takes our
-    # names and Taichi's, and is not left for Taichi to misread
-    import os
-
-    env = dict(os.environ)
-    args = []
-    for h in how:
-        if h.startswith("TI_ARCH="):
-            env["TI_ARCH"] = h.split("=", 1)[1]
-        else:
-            args.append(h)
-    cmd = [sys.executable, "-m", "taichi_mas.cli", "run", PAPER, "--set", "time.T=0.01", "--no-render",
-           "--quiet", "--out", str(tmp_path)] + args
-    r = subprocess.run(cmd, capture_output=True, text=True, env=env)
-    assert r.returncode == 0, r.stderr[-2000:]
-    from taichi_mas.runtime import _has_library
-
-    if "gpu" in how and not (_has_library("cuda") or _has_library("vulkan")):
-        assert r.stderr.count("running on the CPU") == 1
-
-
 def _kernel_with_a_typo():
     import taichi as ti
 
@@ -203,3 +179,37 @@ def test_kernel_compile_errors_still_name_file_line_and_source():
     line = first + next(k for k, t in enumerate(src) if "undefined_name" in t)
     assert f'{__file__}", line {line}, in typo' in msg
     assert "f[i] = undefined_name + 1.0" in msg and "undefined_name" in msg.splitlines()[-1]
+
+
+@pytest.mark.parametrize("item, says", [
+    ("grid.nx=-5", "grid.nx = -5 must be >= 3"),
+    ("robots.positions.2=[1.5, 0.5]", "robots.positions[2] (robot 3) = (1.5, 0.5) lies outside the domain"),
+    ("robots.positions=[[0.2, 0.2], [2.0, 0.2]]", "robots.positions[1] (robot 2) = (2.0, 0.2) lies outside"),
+    ("control.mode=cvtt", "control.mode = 'cvtt' is not one of"),
+    ("time.substeps=1 --set grid.nx=301", "time.substeps = 1 is unstable"),
+    ("grid.Lx=0.5", "sources.0.position = (0.75, 0.35) lies outside the domain [0, 0.5]"),
+])
+def test_range_errors_name_the_set_that_caused_them(item, says):
+    items = item.split(" --set ")
+    with pytest.raises(ConfigError) as e:
+        config.load(PAPER, items)
+    msg = str(e.value)
+    assert msg.startswith(f"{PAPER} --set {items[-1] if 'substeps' in item else items[0]}: "), msg
+    assert says in msg
+
+
+def test_range_error_of_the_file_itself_names_the_file(tmp_path):
+    bad = tmp_path / "bad.toml"
+    bad.write_text(Path(PAPER).read_text().replace("nx = 31", "nx = 2", 1))
+    with pytest.raises(ConfigError, match=rf"^{bad}: grid.nx = 2 must be >= 3"):
+        config.load(bad, ["control.K_c=0.1"])  # an unrelated --set is not blamed
+
+
+@pytest.mark.parametrize("item, says", [
+    ("sources.3.strength=1", "there is no entry 3 in sources (it has one: sources.0)"),
+    ("obstacles.5.speed=1", "there is no entry 5 in obstacles (it has one: obstacles.0)"),
+])
+def test_set_of_a_missing_entry_says_how_many_there_are(item, says):
+    with pytest.raises(ConfigError) as e:
+        config.load(PAPER, [item])
+    assert says in str(e.value)

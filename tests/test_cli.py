@@ -1,0 +1,82 @@
+"""The command line: what a user typing `taichi-mas ...` sees, by subprocess."""
+
+import os
+import subprocess
+import sys
+
+import pytest
+
+from taichi_mas.runtime import _has_library
+
+PAPER = "configs/paper_icma05.toml"
+EXE = [sys.executable, "-m", "taichi_mas.cli"]
+SHORT = ["--set", "time.T=0.01", "--no-render", "--quiet"]
+
+
+def cli(args, env=None, **kw):
+    return subprocess.run(EXE + list(args), capture_output=True, text=True, env=env, **kw)
+
+
+def with_env(how):
+    env, args = dict(os.environ), []
+    for h in how:
+        if h.startswith("TI_ARCH="):
+            env["TI_ARCH"] = h.split("=", 1)[1]
+        else:
+            args.append(h)
+    return env, args
+
+
+def test_ci_has_a_vulkan_driver():
+    # .ci/run installs Mesa's Vulkan driver, so that the --arch cases below run
+    # where a Vulkan device exists, as on a user's machine with a GPU
+    if not os.environ.get("CI"):
+        pytest.skip("outside CI: the Vulkan cases below run with whatever driver this machine has")
+    assert _has_library("vulkan"), "CI must install mesa-vulkan-drivers libvulkan1 (.ci/run)"
+
+
+@pytest.mark.parametrize("how", [["--arch", "gpu"], ["TI_ARCH=gpu"], ["--arch", "gpu", "--precision", "f32"],
+                                 ["TI_ARCH=cpu"], ["TI_ARCH=x64"]])
+def test_arch_choice_never_crashes(tmp_path, how):
+    # --arch gpu takes CUDA where its driver is, else falls back to the CPU with
+    # one warning (Taichi's own ti.gpu probe segfaults without libcuda, and
+    # picks Vulkan, where our kernels do not compile, where a Vulkan driver is);
+    # TI_ARCH takes our names and Taichi's, and is not left for Taichi to misread
+    env, args = with_env(how)
+    r = cli(["run", PAPER, *SHORT, "--out", str(tmp_path), *args], env=env)
+    assert r.returncode == 0, r.stderr[-2000:]
+    assert "Traceback" not in r.stderr and "[Taichi] Starting" not in r.stdout
+    if any("gpu" in h for h in how) and not _has_library("cuda"):
+        assert r.stderr.count("running on the CPU") == 1, r.stderr
+        assert ("Vulkan" in r.stderr) == _has_library("vulkan"), r.stderr
+
+
+@pytest.mark.parametrize("how", [["--arch", "vulkan"], ["TI_ARCH=vulkan"]])
+def test_vulkan_is_refused_in_one_line_before_any_work(tmp_path, how):
+    env, args = with_env(how)
+    r = cli(["run", PAPER, *SHORT, "--out", str(tmp_path / "o"), *args], env=env)
+    assert r.returncode == 2, r.stderr[-2000:]
+    lines = r.stderr.strip().splitlines()
+    assert len(lines) == 1 and "does not run on Vulkan yet" in lines[0] and "--arch cpu" in lines[0], r.stderr
+    assert not (tmp_path / "o" / "series.csv").exists()
+
+
+@pytest.mark.parametrize("cmd", ["run", "paper", "sweep"])
+@pytest.mark.parametrize("where", ["file", "inside a file"])
+def test_out_that_cannot_be_a_folder_is_refused_before_any_work(tmp_path, cmd, where):
+    f = tmp_path / "taken"
+    f.write_text("not a folder")
+    out = f if where == "file" else f / "sub"
+    target = {"run": [PAPER, *SHORT], "paper": ["--no-render", "--set", "time.T=0.01"],
+              "sweep": ["configs/sweep_showcase.toml", "--set", "time.T=0.01", "--quiet"]}[cmd]
+    r = cli([cmd, *target, "--out", str(out)], timeout=60)
+    assert r.returncode == 2, r.stderr[-2000:]
+    lines = r.stderr.strip().splitlines()
+    assert len(lines) == 1 and lines[0].startswith(f"error: --out {out}: ") and "Traceback" not in r.stderr
+    assert ("is a file" if where == "file" else "which is a file") in lines[0]
+    assert f.read_text() == "not a folder"
+
+
+def test_bench_out_that_is_a_folder_is_refused(tmp_path):
+    r = cli(["bench", "--quick", "--out", str(tmp_path)], timeout=60)
+    assert r.returncode == 2 and "is a folder; name a file" in r.stderr and "Traceback" not in r.stderr

@@ -65,6 +65,7 @@ class State:
         B = sh.B
         one = lambda n: max(n, 1)  # noqa: E731  (Taichi fields need non-zero sizes)
         self.shape = sh
+        self.owner = None  # the Simulation using these fields now (Simulation.st checks it)
         self.B, self.nx, self.ny = B, sh.nx, sh.ny
         self.substeps = sh.substeps
         self.n_sensors, self.n_robots = sh.n_sensors, sh.n_robots
@@ -234,15 +235,31 @@ class Simulation:
             chunk_steps = base.run.chunk_steps or min(2500 if name == "fused" else 100, budget)
         self.chunk_steps = max(1, chunk_steps)
         self.shape = batch_shape(self.scenarios, self.chunk_steps)
-        self.st = State.get(self.shape)
-        self.st.fuse_substeps = base.run.fuse_substeps
+        self._st = State.get(self.shape)
+        self._st.fuse_substeps = base.run.fuse_substeps
         self.sensor_positions = sensor_positions(base)
         self.compile_time_s = 0.0
         self._compiled = False
         self.reset()
 
+    @property
+    def st(self) -> State:
+        """The fields of this batch. Simulations of one shape share one set of
+        fields (a new set means compiling every kernel again), so building a
+        second one takes them over; every access of the first then refuses
+        instead of reading or advancing the other's state."""
+        if self._st.owner is not self:
+            raise SimulationError(
+                f"this Simulation ({self.scenarios[0].name!r}, B = {self.shape.B}) no longer owns its fields: "
+                "a Simulation of the same shape built since then took them over. Keep one Simulation of a "
+                "shape alive at a time, take what you need from this one first, or call its reset() to "
+                "start it again from t = 0")
+        return self._st
+
     # --- set-up -----------------------------------------------------------
     def reset(self):
+        """Take over the fields and start again from t = 0."""
+        self._st.owner = self
         st, sh, B = self.st, self.shape, self.shape.B
         P = np.zeros((B, I.N_P))
         IP = np.zeros((B, I.N_IP), dtype=np.int32)
@@ -287,7 +304,6 @@ class Simulation:
         engine.upload(st, P, IP, rho.astype(_np_real()), src, src_wp, src_nwp, ob_wp, ob_nwp, ob_par,
                       qq, ij, tt, pos, comm)
         engine.init_cells(st)
-        st.owner = self
         self.n = 0
         self.parity = 0
         self.rows: list[np.ndarray] = []  # chunks of (B, rows, columns)
@@ -297,9 +313,6 @@ class Simulation:
     # --- stepping -----------------------------------------------------------
     def advance(self, n_steps: int, observe_last: bool = False) -> np.ndarray:
         """Advance every member by n_steps control steps; returns their rows."""
-        if getattr(self.st, "owner", None) is not self:
-            raise SimulationError("another Simulation of the same shape has since taken over these fields; "
-                                  "call reset() to start this one again")
         if not self._compiled:
             self._warm_up()
         n_steps = min(n_steps, self.n_total - self.n)

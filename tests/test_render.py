@@ -245,33 +245,32 @@ def test_visibility_buffer_matches_brute_force():
 
 # --- the animation --------------------------------------------------------------------------
 
-def test_header_numbers_are_bilinear_readings_of_the_current_field():
-    import taichi as ti
+@pytest.mark.parametrize("buffer_bytes", [None, 0])
+def test_header_numbers_are_the_recorded_rows_with_noise(tmp_path, monkeypatch, buffer_bytes):
+    # the header must print what series.csv holds; with sensor noise a
+    # recomputation from the noiseless field disagrees (96 % vs 49 % safe).
+    # buffer_bytes = 0: the colour range is fixed at the first frame, so every
+    # later frame is drawn as soon as its row is recorded
+    from taichi_mas.render import animation
+    from taichi_mas.render.animation import FrameRecorder
+    from taichi_mas.simulation import Simulation
 
-    from taichi_mas.render.animation import sensor_stats
-    from taichi_mas.simulation import sensor_stencil
-
-    sc = config.load(PAPER)
-    rng = np.random.default_rng(3)
-    q = np.vstack([rng.uniform(0, 1, (40, 2)), [[0.0, 0.0], [1.0, 1.0], [0.5, 0.5]]])
-    ij, tt = sensor_stencil(sc, q)
-    rho = rng.normal(0, 0.02, (31, 31))
-    fr = ti.field(ti.f64, shape=(1, 2, 31, 31))
-    fr.from_numpy(np.stack([np.zeros_like(rho), rho])[None])
-    fij, ftt, out = ti.field(ti.i32, (len(q), 2)), ti.field(ti.f64, (len(q), 2)), ti.field(ti.f64, (2,))
-    fij.from_numpy(ij)
-    ftt.from_numpy(tt)
-    sensor_stats(fr, 0, 1, fij, ftt, len(q), -0.001, 0.02, out)
-    # the twin: bilinear interpolation written out from the node coordinates
-    fx, fy = q[:, 0] * 30, q[:, 1] * 30
-    i = np.clip(np.floor(fx).astype(int), 0, 29)
-    j = np.clip(np.floor(fy).astype(int), 0, 29)
-    tx, ty = fx - i, fy - j
-    want = ((1 - tx) * (1 - ty) * rho[i, j] + tx * (1 - ty) * rho[i + 1, j]
-            + (1 - tx) * ty * rho[i, j + 1] + tx * ty * rho[i + 1, j + 1])
-    s, n_safe = out.to_numpy()
-    assert s == pytest.approx(want.sum(), rel=1e-12, abs=1e-15)
-    assert n_safe == np.count_nonzero((want >= -0.001) & (want <= 0.02))
+    if buffer_bytes is not None:
+        monkeypatch.setattr(animation, "BUFFER_BYTES", buffer_bytes)
+    sc = config.load(PAPER, ["time.T=0.3", "render.stride=25", f"render.width={W}", f"render.height={H}",
+                             "sensors.noise_std=0.01", "sensors.noise_seed=3"])
+    sim = Simulation(sc)
+    rec = FrameRecorder(sc, tmp_path, quiet=True)
+    sim.run([rec])
+    rows = sim.series(0)
+    steps = list(range(0, sc.n_steps + 1, 25))
+    assert [round(t, 9) for t, _, _ in rec.numbers] == [round(n * sc.time.dt, 9) for n in steps]
+    assert rec.n_frames == len(steps)
+    for (t, s_sum, safe), n in zip(rec.numbers, steps):
+        assert (s_sum, safe) == (rows[n, engine.C_SUM], rows[n, engine.C_SAFE]), t
+    # at t = 0 the field is 0, so without the noise every sensor would be safe
+    # (100 %); with sd 0.01 against the band [-0.001, 0.02] about half are not
+    assert rec.numbers[0][2] < 0.9
 
 
 @pytest.fixture(scope="module")

@@ -2,9 +2,10 @@
 
 Every ``render.stride`` steps (and at t = T) :class:`FrameRecorder` resamples
 member 0's field onto the view with a kernel, straight from the Taichi field,
-and computes the header numbers from the state at that instant: the sum of
-the readings and the safe share, by bilinear sampling of the current field at
-the sensors (a kernel over the simulation's sensor stencil).
+and takes the header numbers (the sum of the readings, the safe share) from
+the series row of that step, as series.csv has them (noise included). The row
+of step n is recorded when the run goes on past n, so a frame waits for its row
+before it is drawn.
 
 The colour range is fixed for the run (so frames are comparable):
 ``render.vmax`` when it is > 0, else max |rho| over all frames, rounded up to
@@ -21,7 +22,6 @@ import time
 from pathlib import Path
 
 import numpy as np
-import taichi as ti
 
 from .. import engine
 from ..config import ConfigError
@@ -34,30 +34,6 @@ from . import text as tx
 BUFFER_BYTES = 256 * 2 ** 20  # views kept before the colour range must be fixed
 PALETTE_SAMPLES = 6  # frames the palette is built from
 TRAIL_POINTS_PER_FRAME = 8  # trail samples between two frames (smooth curves, bounded memory)
-
-
-@ti.kernel
-def sensor_stats(rho: ti.template(), b: ti.i32, p: ti.i32, ij: ti.template(), tt: ti.template(), n: ti.i32,
-                 lo: ti.f64, hi: ti.f64, out: ti.template()):
-    """out[0] = sum of the readings, out[1] = how many lie in [lo, hi].
-
-    Reading = rho[b, p] bilinear at each sensor's stencil (base node ij, fractions tt),
-    in f64 and in sensor order (serial), so the sum is the same on every run.
-    """
-    out[0] = 0.0
-    out[1] = 0.0
-    ti.loop_config(serialize=True)
-    for s in range(n):
-        i0, j0 = ij[s, 0], ij[s, 1]
-        tx_, ty_ = tt[s, 0], tt[s, 1]
-        r = ti.cast(rho[b, p, i0, j0], ti.f64)
-        if tx_ != 0.0 or ty_ != 0.0:
-            r = ((1.0 - tx_) * (1.0 - ty_) * r + tx_ * (1.0 - ty_) * ti.cast(rho[b, p, i0 + 1, j0], ti.f64)
-                 + (1.0 - tx_) * ty_ * ti.cast(rho[b, p, i0, j0 + 1], ti.f64)
-                 + tx_ * ty_ * ti.cast(rho[b, p, i0 + 1, j0 + 1], ti.f64))
-        out[0] += r
-        if lo <= r <= hi:
-            out[1] += 1.0
 
 
 def check_format(sc) -> None:
@@ -147,6 +123,8 @@ class FrameRecorder(Tracker):
         self.encoded: list = []  # palette indices per frame (gif)
         self.max_abs = 0.0
         self.numbers: list[tuple] = []  # (t, sum of readings, safe share) of each frame, as printed
+        self.waiting: list = []  # (frame, trail count, view) whose series row has not been recorded yet
+        self.row_stats = np.zeros((0, 2))  # (sum of readings, safe share) of every row of member 0 so far
         self.n_frames = 0
         self.t_capture = self.t_draw = self.t_encode = 0.0
         self.first_draw_s = 0.0
@@ -159,8 +137,8 @@ class FrameRecorder(Tracker):
     # --- the Tracker protocol ------------------------------------------------------------
     def initialize(self, sim) -> None:
         self.rnd = raster.get_renderer(self.sc.render.width, self.sc.render.height, self.nvx, self.nvy)
-        self.stats = ti.field(ti.f64, shape=(2,))
         self.n_robots = sim.shape.n_robots
+        self.n_sensors = sim.shape.n_sensors
         # every trail step is two segments (line and halo); sensors, obstacles, robots are discs
         n_trail = sim.n_total // self.trail_every + 2
         self.rnd.reserve(discs=sim.shape.n_sensors + 2 * len(self.sc.obstacles) + self.n_robots + 16,
@@ -178,6 +156,8 @@ class FrameRecorder(Tracker):
             self._capture(sim)
 
     def finalize(self, sim) -> None:
+        self._take_rows(sim)  # the final row: every frame has its numbers now
+        self._release_waiting()
         if self.norm is None:
             self._fix_range()
         t0 = time.perf_counter()
@@ -217,47 +197,49 @@ class FrameRecorder(Tracker):
             return
         self._done.add(sim.n)
         t0 = time.perf_counter()
-        self._update_trails(sim)
+        self._take_rows(sim)
         st = sim.st
         self.rnd.resample(st.rho, 0, sim.parity)
-        n_s = sim.shape.n_sensors
-        ssum = safe = None
-        if n_s:
-            se = self.sc.sensors
-            sensor_stats(st.rho, 0, sim.parity, st.sensor_ij, st.sensor_t, n_s, se.safe_min, se.safe_max,
-                         self.stats)
-            s_sum, n_safe = self.stats.to_numpy()
-            ssum, safe = float(s_sum), float(n_safe) / n_s
         t = sim.t
-        self.numbers.append((t, ssum, safe))
         frame = raster.Frame(t=t, pos=st.pos.to_numpy()[0, :self.n_robots].copy(),
                              obstacles=obstacle_positions(self.sc, t), sources=source_positions(self.sc, t),
-                             sensor_sum=ssum, safe_fraction=safe)
+                             step=sim.n)
+        view = self.rnd.view.to_numpy()
         if self.norm is None:
             self.max_abs = max(self.max_abs, self.rnd.view_max_abs())
-            self.pending.append((frame, self.trail_n, self.rnd.view.to_numpy()))
-            self.t_capture += time.perf_counter() - t0
-            kept = sum(v.nbytes for _, _, v in self.pending)
-            if kept > BUFFER_BYTES:
-                self.fixed_early = True
-                self._fix_range()
-        else:
-            self.t_capture += time.perf_counter() - t0
-            self._emit(frame, self.trail_n)
+        self.waiting.append((frame, self.trail_n, view))
+        self.t_capture += time.perf_counter() - t0
+        self._release_waiting()
 
-    def _update_trails(self, sim) -> None:
-        """Robot positions of the rows added since the last frame, every trail_every-th step."""
-        if not self.n_robots:
-            self._chunks = len(sim.rows)
-            return
+    def _release_waiting(self) -> None:
+        """Frames whose row has been recorded get its numbers and go on: kept
+        until the colour range is fixed, else drawn at once."""
+        while self.waiting and self.waiting[0][0].step < len(self.row_stats):
+            frame, n_trail, view = self.waiting.pop(0)
+            if self.n_sensors:
+                frame.sensor_sum, frame.safe_fraction = (float(x) for x in self.row_stats[frame.step])
+            self.numbers.append((frame.t, frame.sensor_sum, frame.safe_fraction))
+            if self.norm is None:
+                self.pending.append((frame, n_trail, view))
+                if sum(v.nbytes for _, _, v in self.pending) > BUFFER_BYTES:
+                    self.fixed_early = True
+                    self._fix_range()
+            else:
+                self._draw_and_encode(frame, n_trail, view)
+
+    def _take_rows(self, sim) -> None:
+        """From the rows added since the last call: the header numbers of each
+        row, and the robot positions of every trail_every-th step for the trails."""
         cols = np.array([[engine.N_BASE + engine.N_PER_ROBOT * r + engine.R_X,
-                          engine.N_BASE + engine.N_PER_ROBOT * r + engine.R_Y] for r in range(self.n_robots)])
+                          engine.N_BASE + engine.N_PER_ROBOT * r + engine.R_Y] for r in range(self.n_robots)],
+                        dtype=int).reshape(-1, 2)
         for rows in sim.rows[self._chunks:]:
             rows = rows[0]
+            self.row_stats = np.concatenate([self.row_stats, rows[:, [engine.C_SUM, engine.C_SAFE]]])
             k = np.arange(self._row, self._row + len(rows))
             keep = rows[k % self.trail_every == 0]
             self._row += len(rows)
-            if not len(keep):
+            if not len(keep) or not self.n_robots:
                 continue
             xy = keep[:, cols].transpose(1, 0, 2)  # (n_robots, m, 2)
             need = self.trail_n + xy.shape[1]
@@ -302,8 +284,8 @@ class FrameRecorder(Tracker):
                 im = self._draw(frame, n_trail, view)
             self._encode(im)
 
-    def _emit(self, frame, n_trail) -> None:
-        self._encode(self._draw(frame, n_trail, None))
+    def _draw_and_encode(self, frame, n_trail, view) -> None:
+        self._encode(self._draw(frame, n_trail, view))
 
     def _draw(self, frame, n_trail, view):
         t0 = time.perf_counter()
@@ -331,4 +313,4 @@ class FrameRecorder(Tracker):
         self.t_encode += time.perf_counter() - t0
 
 
-__all__ = ["FrameRecorder", "sensor_stats", "build_palette", "check_format", "BUFFER_BYTES"]
+__all__ = ["FrameRecorder", "build_palette", "check_format", "BUFFER_BYTES"]

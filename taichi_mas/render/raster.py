@@ -714,8 +714,9 @@ class Frame:
     obstacles: np.ndarray  # (n_obstacles, 2)
     sources: np.ndarray  # (n_sources, 2)
     trails: list | None = None  # per robot, (k, 2) past positions, oldest first
-    sensor_sum: float | None = None
+    sensor_sum: float | None = None  # the header numbers: those of the series row of this step
     safe_fraction: float | None = None
+    step: int = 0  # control step n of t = n dt
 
 
 class Renderer:

@@ -10,7 +10,7 @@ from taichi_mas import config, engine, motion
 from taichi_mas.simulation import Simulation
 from twins import centroids, nearest_labels, repulsive_potential
 
-RNG = np.random.default_rng(11)
+CASES_SEED = 11  # the layouts of _cases(); a fresh generator per call, so no test's data depends on another's
 N_ROBOTS = 24
 N_SENSORS = 400
 
@@ -31,30 +31,36 @@ def _layout_scenario(tmp_path, sensors, robots, field, model="exact", R=1e9, **e
     return config.from_dict(d)
 
 
-def _cases():
+def _cases(seed: int = CASES_SEED):
     """(name, sensors, robots, field): random, ties, robots on sensors, empty and zero-mass cells."""
+    rng = np.random.default_rng(seed)
     x = np.arange(31) / 30
     smooth = np.sin(3 * x)[:, None] * np.cos(2 * x)[None, :]
     out = []
-    q = RNG.uniform(0, 1, (N_SENSORS, 2))
-    p = RNG.uniform(0, 1, (N_ROBOTS, 2))
+    q = rng.uniform(0, 1, (N_SENSORS, 2))
+    p = rng.uniform(0, 1, (N_ROBOTS, 2))
     out.append(("random", q, p, smooth))
     # exact ties: dyadic coordinates make the squared distances exact, so a
     # sensor halfway between two robots is a true tie (it goes to the lower index)
     g = np.arange(1, 20) / 20
     q2 = np.stack(np.meshgrid(g, g), -1).reshape(-1, 2)
-    q2 = np.concatenate([q2, RNG.uniform(0, 1, (N_SENSORS - len(q2), 2))])
-    far = RNG.uniform(0, 1, (200, 2))
+    q2 = np.concatenate([q2, rng.uniform(0, 1, (N_SENSORS - len(q2), 2))])
+    far = rng.uniform(0, 1, (200, 2))
     far = far[np.hypot(far[:, 0] - 0.5, far[:, 1] - 0.5) > 0.3][:N_ROBOTS - 4]  # none nearer the centre
     p2 = np.array([[0.25, 0.5], [0.75, 0.5], [0.5, 0.25], [0.5, 0.75]] + far.tolist())
     out.append(("ties", q2, p2, smooth))
     # robots sitting on sensors; one robot far from every sensor (empty cell);
     # a field that is zero where some robots are (zero-mass cells)
-    q3 = RNG.uniform(0, 0.5, (N_SENSORS, 2))
+    q3 = rng.uniform(0, 0.5, (N_SENSORS, 2))
     p3 = np.concatenate([q3[:N_ROBOTS - 1], [[0.99, 0.99]]])
     zero_half = smooth * (x[:, None] < 0.25)
     out.append(("on-sensors-empty-zero", q3, p3, zero_half))
     return out
+
+
+def test_cases_are_the_same_whichever_tests_ran_before():
+    for a, b in zip(_cases(), _cases()):
+        assert a[0] == b[0] and all(np.array_equal(x, y) for x, y in zip(a[1:], b[1:]))
 
 
 @pytest.mark.parametrize("name,q,p,field", _cases(), ids=[c[0] for c in _cases()])

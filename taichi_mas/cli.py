@@ -152,7 +152,7 @@ def _dispatch(args) -> int:
 
         res = run_scenario(sc, out, quiet=args.quiet, render=False if args.no_render else None)
         if not args.quiet:
-            print(one_screen(res.summary, out))
+            print(one_screen(res.summary, res.run_info, out))
         return 0
     if args.cmd == "paper":
         from .paper import reproduce

@@ -134,7 +134,7 @@ def claims(runs: dict, sc: Scenario) -> list[dict]:
     return out
 
 
-def report_markdown(table: list[dict], sc: Scenario, runs: dict, wall: dict) -> str:
+def report_markdown(table: list[dict], sc: Scenario, runs: dict) -> str:
     lines = [
         f"# {sc.name}: the paper's Sec. V, rerun",
         "",
@@ -153,23 +153,20 @@ def report_markdown(table: list[dict], sc: Scenario, runs: dict, wall: dict) -> 
         lines += ["", "## Where we do not reproduce the paper", ""]
         for r in misses:
             lines.append(f"- **{r['figure']}, {r['claim']}**: {r['why_not'] or 'see the numbers above.'}")
-    lines += ["", "## Runs", "", "| run | final/peak | t_peak [s] | safe at 5 s | stepping wall time |",
-              "| --- | --- | --- | --- | --- |"]
+    lines += ["", "## Runs", "", "| run | final/peak | t_peak [s] | safe at 5 s |", "| --- | --- | --- | --- |"]
     for k, res in runs.items():
         s = res.summary
         lines.append(f"| {k} | {100 * s['final_over_peak']:.1f} % | {s['t_peak']:.3f} | "
-                     f"{100 * s['safe_fraction_at'].get('5', float('nan')):.1f} % | {1e3 * wall[k]:.1f} ms |")
-    lines += ["", "Stepping wall time is the time in kernels and row copies, compile excluded; a run that",
-              "writes the animation stops every `render.stride` steps for a frame, so it is cut into more",
-              "launches (the bare paper run is timed by `taichi-mas bench`).", "",
-              f"Arch: {runs['cvt'].summary['arch']} ({runs['cvt'].summary['precision']}), "
-              f"{runs['cvt'].summary['device']}.", ""]
+                     f"{100 * s['safe_fraction_at'].get('5', float('nan')):.1f} % |")
+    lines += ["", f"Precision {runs['cvt'].summary['precision']}. Where each run ran and how long it took "
+              "(device, versions, timings) is in its folder's `run_info.json`, which is not committed: it",
+              "differs from machine to machine, and everything in this folder that is committed does not.", ""]
     return "\n".join(lines)
 
 
 def reproduce(sc: Scenario, out: Path, quiet: bool = False, render: bool = True) -> dict:
     out.mkdir(parents=True, exist_ok=True)
-    runs, wall = {}, {}
+    runs = {}
     variants = {
         "cvt": _mode(sc, "cvt"),
         "uniform": _mode(sc, "uniform"),
@@ -179,7 +176,7 @@ def reproduce(sc: Scenario, out: Path, quiet: bool = False, render: bool = True)
     for name, v in variants.items():
         t0 = time.perf_counter()
         res = run_scenario(v, out / name, quiet=quiet, render=render and name == "cvt", label=name)
-        runs[name], wall[name] = res, res.summary["wall_time_s"]
+        runs[name] = res
         if not quiet:
             print(f"{name:16s} final/peak {100 * res.summary['final_over_peak']:5.1f} %   "
                   f"({time.perf_counter() - t0:.2f} s with compile and output)")
@@ -191,7 +188,7 @@ def reproduce(sc: Scenario, out: Path, quiet: bool = False, render: bool = True)
             cvt["render"]["path"] = shown_path(out / gif.name)
             write_json(out / "cvt" / "summary.json", cvt)
     table = claims(runs, sc)
-    md = report_markdown(table, sc, runs, wall)
+    md = report_markdown(table, sc, runs)
     (out / "report.md").write_text(md)
     write_json(out / "claims.json", table)
     if render:

@@ -20,12 +20,15 @@ from .trackers import Snapshots, default_trackers
 class Result:
     scenario: cfg.Scenario
     rows: np.ndarray  # engine rows of the member, (T/dt + 1, columns)
-    summary: dict
+    summary: dict  # what the model computed: the same on every machine (summary.json)
     snapshots: dict = field(default_factory=dict)
     out: Path | None = None
+    run_info: dict = field(default_factory=dict)  # where and how fast it ran (run_info.json)
 
 
 def summary_of(sim: Simulation, b: int, rows: np.ndarray) -> dict:
+    """The numbers of member b's run and its config: nothing in it depends on
+    the machine, so a rerun anywhere writes the same file."""
     sc = sim.scenarios[b]
     rt = current()
     s = {
@@ -39,18 +42,22 @@ def summary_of(sim: Simulation, b: int, rows: np.ndarray) -> dict:
         "n_robots": sim.shape.n_robots,
         "engine": sim.engine,
         "batch_size": sim.shape.B,
-        "wall_time_s": sim.wall_time_s,
-        "compile_time_s": sim.compile_time_s,
-        "arch": rt.arch,
         "requested_arch": rt.requested_arch,
-        "device": rt.device,
         "precision": rt.precision,
-        "versions": versions(),
     }
     s.update(metrics.summarize(rows, sc))
     s["config"] = cfg.to_dict(sc)
     s["config"]["source_file"] = shown_path(sc.source_file)
     return s
+
+
+def run_info_of(sim: Simulation) -> dict:
+    """Where and how fast the run went: the backend, the device, the versions
+    and the timings, which differ from machine to machine (run_info.json)."""
+    rt = current()
+    return {"arch": rt.arch, "requested_arch": rt.requested_arch, "device": rt.device, "precision": rt.precision,
+            "fast_math": rt.fast_math, "wall_time_s": sim.wall_time_s, "compile_time_s": sim.compile_time_s,
+            "versions": versions()}
 
 
 def shown_path(p: str | Path) -> str:
@@ -108,24 +115,26 @@ def run_scenario(sc: cfg.Scenario, out: str | Path | None = None, quiet: bool = 
     total = time.perf_counter() - t0
     rows = sim.series(0)
     summary = summary_of(sim, 0, rows)
-    summary["total_time_s"] = total
+    info = run_info_of(sim)
+    info["total_time_s"] = total
     if frames is not None:
-        summary["render"] = frames.report()
-    res = Result(sc, rows, summary, snaps.saved, Path(out) if out else None)
+        summary["render"], info["render"] = frames.report()
+    res = Result(sc, rows, summary, snaps.saved, Path(out) if out else None, info)
     if out is not None:
         out = Path(out)
         out.mkdir(parents=True, exist_ok=True)
         metrics.write_series(out / "series.csv", rows, sim.shape.n_robots, sim.shape.gabriel)
         save_snapshots(out / "snapshots.npz", sim, snaps.saved)
         metrics.write_json(out / "summary.json", summary)
+        metrics.write_json(out / "run_info.json", info)
     return res
 
 
 MAX_LISTED_ROBOTS = 8  # more robots than this: one_screen names only the closest to an obstacle
 
 
-def one_screen(summary: dict, out: Path | None = None) -> str:
-    """The summary a person reads after `taichi-mas run`."""
+def one_screen(summary: dict, info: dict, out: Path | None = None) -> str:
+    """The summary a person reads after `taichi-mas run` (summary.json and run_info.json)."""
     s = summary
     lines = [
         f"scenario        {s['name']}",
@@ -133,8 +142,8 @@ def one_screen(summary: dict, out: Path | None = None) -> str:
         f"{s['n_sensors']} sensors, {s['n_robots']} robots",
         f"time            {s['steps']} steps of {s['config']['time']['dt']} s, {s['substeps']} substep(s) each "
         f"(dt_s = {s['dt_substep']:.4g} s)",
-        f"arch            {s['arch']} ({s['precision']}), engine {s['engine']}",
-        f"compile         {s['compile_time_s']:.2f} s;  stepping {s['wall_time_s'] * 1e3:.1f} ms",
+        f"arch            {info['arch']} ({s['precision']}), engine {s['engine']}, {info['device']}",
+        f"compile         {info['compile_time_s']:.2f} s;  stepping {info['wall_time_s'] * 1e3:.1f} ms",
         f"sensor sum      peak {s['peak_sensor_sum']:.4g} at t = {s['t_peak']:.3f} s, final "
         f"{s['final_sensor_sum']:.4g} ({100 * s['final_over_peak']:.1f} % of peak), "
         f"monotone after peak: {s['monotone_after_peak']}",
@@ -155,7 +164,7 @@ def one_screen(summary: dict, out: Path | None = None) -> str:
     if "render" in s:
         r = s["render"]
         lines.append(f"animation       {r['path']} ({r['frames']} frames, {r['bytes'] / 1e6:.2f} MB, "
-                     f"{r['ms_per_frame']:.1f} ms/frame)")
+                     f"{info['render']['ms_per_frame']:.1f} ms/frame)")
     if out is not None:
-        lines.append(f"wrote           {out}/series.csv, summary.json, snapshots.npz")
+        lines.append(f"wrote           {out}/series.csv, summary.json, run_info.json, snapshots.npz")
     return "\n".join(lines)

@@ -739,7 +739,7 @@ def plot(out: str | Path, x: str, hue: str | None = None,
     n_rep = len(table) // max(1, len(xs) * len(hues))
     fig.suptitle(f"{title or out.name}: mean +- sd over {n_rep} members per point", fontsize=9)
     path = out / "sweep.png"
-    fig.savefig(path)
+    fig.savefig(path, metadata={"Software": None})  # no version stamp (see figures.py)
     return path
 
 

@@ -75,8 +75,9 @@ def test_one_screen_summary_stays_one_screen_for_a_swarm_and_a_short_run():
     from taichi_mas.runner import MAX_LISTED_ROBOTS, one_screen, run_scenario
 
     sc = config.load(PAPER, ["robots.layout=random", "robots.count=40", "time.T=0.2", "robots.t_react=0"])
-    s = run_scenario(sc, None, quiet=True, render=False).summary
-    text = one_screen(s)
+    res = run_scenario(sc, None, quiet=True, render=False)
+    s = res.summary
+    text = one_screen(s, res.run_info)
     assert len(text.splitlines()) <= 12
     line = next(t for t in text.splitlines() if t.startswith("min obstacle d"))
     d = s["min_obstacle_distance"]
@@ -86,7 +87,8 @@ def test_one_screen_summary_stays_one_screen_for_a_swarm_and_a_short_run():
     safe = next(t for t in text.splitlines() if t.startswith("safe sensors"))
     assert f"{100 * s['final_safe_fraction']:.1f}% at the end" in safe
     assert MAX_LISTED_ROBOTS < 40
-    few = one_screen(run_scenario(config.load(PAPER, ["time.T=0.2"]), None, quiet=True, render=False).summary)
+    res = run_scenario(config.load(PAPER, ["time.T=0.2"]), None, quiet=True, render=False)
+    few = one_screen(res.summary, res.run_info)
     assert few.count("r4 ") == 1 and "closest" not in few
 
 

@@ -292,7 +292,7 @@ def test_gif_has_the_frames_and_size(short_run):
     import imageio.v3 as iio
 
     sc, sim, rec, snaps = short_run
-    rep = rec.report()
+    rep = rec.report()[0]
     frames = iio.imread(rep["path"], index=None)
     # T/dt = 100 steps, a frame every 25 and one at t = 0
     assert frames.shape == (5, H, W, 3) and rep["frames"] == 5

@@ -174,22 +174,27 @@ class FrameRecorder(Tracker):
         self.t_encode += time.perf_counter() - t0
         self.bytes = self.path.stat().st_size
 
-    def report(self) -> dict:
+    def report(self) -> tuple[dict, dict]:
+        """(what the animation is, how long it took): the first is the same
+        on every machine, the second is not."""
         total = self.t_capture + self.t_draw + self.t_encode
-        return {
+        what = {
             "path": str(self.path),
             "frames": self.n_frames,
             "bytes": self.bytes,
+            "vmax": self.norm.vmax if self.norm else None,
+            "linthresh": self.norm.linthresh if self.norm else None,
+            "range_fixed_early": self.fixed_early,
+        }
+        timing = {
             "ms_per_frame": 1000 * total / max(self.n_frames, 1),
             "render_time_s": total,
             "capture_time_s": self.t_capture,
             "draw_time_s": self.t_draw,
             "encode_time_s": self.t_encode,
             "first_draw_s": self.first_draw_s,
-            "vmax": self.norm.vmax if self.norm else None,
-            "linthresh": self.norm.linthresh if self.norm else None,
-            "range_fixed_early": self.fixed_early,
         }
+        return what, timing
 
     # --- capture -----------------------------------------------------------------------------
     def _capture(self, sim) -> None:

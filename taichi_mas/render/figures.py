@@ -154,7 +154,8 @@ def _finish_time_plot(ax, ylabel: str, title: str, legend_loc: str = "best") -> 
 
 def _save(fig, path: Path) -> Path:
     path.parent.mkdir(parents=True, exist_ok=True)
-    fig.savefig(path, dpi=DPI)
+    # no "Software: matplotlib x.y" stamp: the same pixels give the same bytes
+    fig.savefig(path, dpi=DPI, metadata={"Software": None})
     return path
 
 

@@ -10,9 +10,9 @@ STAMP := $(VENV)/.installed
 $(BIN)/python:
 	$(PY) -m venv $(VENV)
 
-$(STAMP): pyproject.toml | $(BIN)/python
+$(STAMP): pyproject.toml constraints.txt | $(BIN)/python
 	$(BIN)/python -m pip install -q --upgrade pip
-	$(BIN)/python -m pip install -q -e '.[test,bench,ray]'
+	$(BIN)/python -m pip install -q -c constraints.txt -e '.[test,bench,ray]'
 	touch $(STAMP)
 
 demo: $(STAMP)

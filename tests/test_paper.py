@@ -115,3 +115,29 @@ def test_shown_paths_are_relative_inside_the_working_directory_only():
     assert shown_path(os.path.abspath(PAPER)) == PAPER
     assert shown_path("/etc/hostname") == "/etc/hostname"
     assert shown_path("") == "" and shown_path("<dict>") == "<dict>"  # no file: left as it is
+
+
+def test_make_demo_rewrites_the_committed_renders_byte_for_byte(tmp_path):
+    # what `make demo` does, in a copy of the working directory: every file of
+    # renders/paper_icma05 that git tracks must come out the same, so that a
+    # rerun on any machine leaves `git status` clean (run_info.json, which
+    # holds the machine's facts, is ignored)
+    import shutil
+    import subprocess
+    import sys
+    from pathlib import Path
+
+    shutil.copytree("configs", tmp_path / "configs")
+    r = subprocess.run([sys.executable, "-m", "taichi_mas.cli", "paper", "--quiet", "--config", PAPER,
+                        "--out", "renders/paper_icma05"],
+                       cwd=tmp_path, capture_output=True, text=True, env={**__import__("os").environ,
+                                                                           "MPLBACKEND": "Agg"})
+    assert r.returncode == 0, r.stderr[-2000:]
+    tracked = subprocess.run(["git", "ls-files", "renders/paper_icma05"], capture_output=True, text=True,
+                             check=True).stdout.split()
+    assert len(tracked) > 20
+    differ = [f for f in tracked if (tmp_path / f).read_bytes() != Path(f).read_bytes()]
+    assert not differ, f"make demo would rewrite {differ}"
+    made = {str(p.relative_to(tmp_path)) for p in (tmp_path / "renders").rglob("*") if p.is_file()}
+    assert made - set(tracked) == {f"renders/paper_icma05/{k}/run_info.json"
+                                   for k in ("cvt", "uniform", "uncontrolled", "cvt_no_obstacle")}

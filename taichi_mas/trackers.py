@@ -39,43 +39,77 @@ class Tracker:
 
 
 class Progress(Tracker):
-    """A one-line progress bar on stderr; silent unless it is a terminal."""
+    """A one-line progress bar on stderr; silent unless it is a terminal.
 
-    def __init__(self, n_steps: int, enabled: bool | None = None, stream=None, label: str = "run"):
+    The estimate of the time left comes from the rate since the first stop:
+    the first chunk also compiles the kernels (seconds, once), which a rate
+    since the start would spread over the whole run. Work after the last step
+    (drawing the animation's frames) reports as a phase of its own, so the
+    bar never says "0 s left" while work remains.
+    """
+
+    def __init__(self, n_steps: int, enabled: bool | None = None, stream=None, label: str = "run",
+                 clock=time.perf_counter):
         self.stream = stream or sys.stderr
         if enabled is None:
             enabled = self.stream.isatty() and not _ci()
         self.enabled = enabled
         self.interval = max(1, n_steps // 100)
         self.label = label
+        self.clock = clock
+        self._phase = None
+        self._open = False  # a bar line is on the screen without its newline
 
     def stops(self, n_total):
         # a silent bar must not cut the run into chunks
         return super().stops(n_total) if self.enabled else ()
 
     def initialize(self, sim):
-        self.t0 = time.perf_counter()
-        self.last = 0.0
+        self.t0 = self.clock()
+        self.last = -1.0
+        self.first = None  # (clock, step) at the first stop, once the kernels are compiled
 
     def handle(self, sim):
+        if self.enabled:
+            self._show(f"{self.label} simulate", sim.n, sim.n_total, f"t = {sim.t:8.3f} s")
+
+    def phase(self, name: str, done: int, total: int, unit: str = "") -> None:
+        """Report work after the time loop, e.g. phase("render", k, n_frames, "frames")."""
         if not self.enabled:
             return
-        now = time.perf_counter()
-        if now - self.last < 0.1 and sim.n < sim.n_total:
+        if self._phase != name:
+            self._phase = name
+            self.end()
+            self.first = None
+        self._show(f"{self.label} {name}", done, total, f"{done}/{total} {unit}".rstrip())
+
+    def _show(self, label, done, total, what):
+        now = self.clock()
+        if now - self.last < 0.1 and done < total:
             return
         self.last = now
-        frac = sim.n / sim.n_total
+        if self.first is None:
+            self.first = (now, done)
+        t_first, n_first = self.first
+        frac = done / max(total, 1)
+        if done > n_first and now > t_first:
+            left = f"{(now - t_first) / (done - n_first) * (total - done):6.1f} s left"
+        else:
+            left = "estimating"
         bar = "#" * int(30 * frac)
-        el = now - self.t0
-        eta = el / frac - el if frac > 0 else 0.0
-        self.stream.write(f"\r{self.label} [{bar:<30}] {100 * frac:5.1f}%  t = {sim.t:8.3f} s  "
-                          f"{el:6.1f} s elapsed, {eta:6.1f} s left ")
+        self.stream.write(f"\r{label} [{bar:<30}] {100 * frac:5.1f}%  {what}  {now - self.t0:6.1f} s elapsed, {left} ")
         self.stream.flush()
+        self._open = True
 
-    def finalize(self, sim):
-        if self.enabled:
+    def end(self) -> None:
+        """Close the bar's line (after the time loop, or after a phase)."""
+        if self._open:
             self.stream.write("\n")
             self.stream.flush()
+            self._open = False
+
+    def finalize(self, sim):
+        self.end()
 
 
 def _ci() -> bool:

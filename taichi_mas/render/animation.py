@@ -107,8 +107,10 @@ def reserved_colours(n_robots: int, n_colours: int) -> np.ndarray:
 class FrameRecorder(Tracker):
     """Captures member 0 every ``render.stride`` steps and at the end; writes ``<name>.gif`` (or .mp4)."""
 
-    def __init__(self, sc, out_dir: Path, quiet: bool = False):
+    def __init__(self, sc, out_dir: Path, quiet: bool = False, progress=None):
+        """progress: a trackers.Progress, told how the drawing after the run goes."""
         check_format(sc)
+        self.progress = progress
         rd = sc.render
         self.sc = sc
         self.out_dir = Path(out_dir)
@@ -173,6 +175,8 @@ class FrameRecorder(Tracker):
             self._writer.close()
         self.t_encode += time.perf_counter() - t0
         self.bytes = self.path.stat().st_size
+        if self.progress is not None:
+            self.progress.end()
 
     def report(self) -> tuple[dict, dict]:
         """(what the animation is, how long it took): the first is the same
@@ -288,6 +292,8 @@ class FrameRecorder(Tracker):
             if im is None:
                 im = self._draw(frame, n_trail, view)
             self._encode(im)
+            if self.progress is not None:
+                self.progress.phase("render", k + 1, len(pending), "frames")
 
     def _draw_and_encode(self, frame, n_trail, view) -> None:
         self._encode(self._draw(frame, n_trail, view))

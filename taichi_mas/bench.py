@@ -13,7 +13,9 @@ Rows (each a dict in the JSON, a line in the table):
 - ``control_step``: a full control step of configs/large_4096.toml, and its
   memory per node;
 - ``batch``: scenario-steps/s of B paper scenarios per launch against the
-  same members one by one (benchmarks/batch_bench.py).
+  same members one by one (benchmarks/batch_bench.py);
+- ``fast_math``: the paper run, a stencil pass and a Lloyd step with
+  Taichi's fast-math off (the default: the same numbers on every CPU) and on.
 
 Every timing: warm-up (compile) excluded and reported apart, ti.sync()
 before the clock stops, the best of a few repeats.
@@ -113,10 +115,38 @@ def measure_control_step(n_steps: int = 10, config_name: str = "large_4096.toml"
             "bytes_per_node": nbytes / nodes, "field_bytes": nbytes}
 
 
-def _init(precision: str, arch: str | None):
+def _init(precision: str, arch: str | None, fast_math: bool = False):
     from . import runtime
 
-    runtime.init(arch, precision)
+    runtime.init(arch, precision, fast_math=fast_math)
+
+
+def measure_fast_math(arch: str | None, quick: bool) -> dict:
+    """What strict IEEE arithmetic (fast_math off, the default) costs: the
+    paper run, a stencil pass and a Lloyd step with Taichi's fast-math off
+    and on, in this run, alternating off, on, off, on (each a fresh Taichi
+    runtime, compiled apart) and keeping the best of each."""
+    import lloyd_bench
+    import stencil_bench
+
+    n, side = (1024, 512) if quick else (4096, 2048)
+    best: dict = {}
+    for fm in (False, True, False, True):
+        _init("f64", arch, fast_math=fm)
+        got = {"paper_s": measure_paper(repeats=3 if quick else 5)["taichi_s"]}
+        _init("f32", arch, fast_math=fm)
+        got["stencil_nodes_per_s"] = -stencil_bench.measure_stencil(n, "f32", 1, rounds=3, arch=arch)[
+            "fast_nodes_per_s"]
+        got["lloyd_s"] = lloyd_bench.measure_lloyd(side, 1024, "f32", arch=arch)["taichi_s"]
+        for k, v in got.items():
+            key = f"{k}_{'on' if fm else 'off'}"
+            best[key] = min(best.get(key, float("inf")), v)
+    r = {k: (-v if k.startswith("stencil") else v) for k, v in best.items()}
+    r.update({"row": "fast_math", "stencil_n": n, "lloyd_side": side, "lloyd_robots": 1024,
+              "paper_off_over_on": r["paper_s_off"] / r["paper_s_on"],
+              "stencil_on_over_off": r["stencil_nodes_per_s_on"] / r["stencil_nodes_per_s_off"],
+              "lloyd_off_over_on": r["lloyd_s_off"] / r["lloyd_s_on"]})
+    return r
 
 
 def run(quick: bool, arch: str | None, log=print) -> list[dict]:
@@ -165,6 +195,7 @@ def run(quick: bool, arch: str | None, log=print) -> list[dict]:
     _init("f64", arch)
     for r in batch_bench.measure_batch((1, 16) if quick else (1, 16, 256, 4096), arch=arch):
         add({"row": "batch", **r})
+    add(measure_fast_math(arch, quick))
     for r in rows:
         r.setdefault("arch", env["arch"])
     return [{"row": "environment", **env}] + rows
@@ -180,11 +211,13 @@ def line(r: dict) -> str:
         return f"start-up of `taichi-mas run` (paper): empty cache {r['cold_s']:.2f} s, warm cache {r['warm_s']:.2f} s"
     if k == "stencil":
         g = lambda key: r.get(key + "_nodes_per_s", float("nan")) / 1e9  # noqa: E731
-        blocked = (f", blocked {g('blocked'):.2f} ({r['blocked_vs_copy']:.2f}x copy)"
-                   if r.get("blocked_vs_copy") else "")
-        return (f"stencil {r['n']}^2 {r['precision']} {r['n_sub']} substep(s): fast {g('fast'):.2f} G node-updates/s "
-                f"= {r['fast_vs_copy']:.2f}x copy ({g('copy'):.2f}), {r['fast_vs_numpy']:.1f}x NumPy "
-                f"({g('numpy'):.3f}){blocked}")
+        # the ratio of the two best rounds printed, and the median of the
+        # per-round ratios (each round times every method under the same load)
+        blocked = (f"; blocked {g('blocked'):.2f} G = {g('blocked') / g('copy'):.2f}x copy "
+                   f"(median per round {r['blocked_vs_copy']:.2f}x)" if r.get("blocked_vs_copy") else "")
+        return (f"stencil {r['n']}^2 {r['precision']} {r['n_sub']} substep(s): {g('fast'):.2f} G node-updates/s, "
+                f"copy {g('copy'):.2f} G: {g('fast') / g('copy'):.2f}x copy (median per round "
+                f"{r['fast_vs_copy']:.2f}x); NumPy {g('numpy'):.3f} G: {g('fast') / g('numpy'):.1f}x{blocked}")
     if k == "lloyd":
         return (f"lloyd {r['n_sensors']} sensors, {r['n_robots']} robots: {1e3 * r['taichi_s']:.1f} ms "
                 f"(cKDTree+bincount {1e3 * r['kdtree_s']:.1f} ms -> {r['speedup_vs_kdtree']:.1f}x"
@@ -197,6 +230,12 @@ def line(r: dict) -> str:
     if k == "render":
         return (f"render {r['width']}x{r['height']}: {r['draw_ms']:.1f} ms/frame draw, {r['quantise_ms']:.1f} ms "
                 f"GIF quantise")
+    if k == "fast_math":
+        return (f"fast-math off (the default) vs on: paper {1e3 * r['paper_s_off']:.2f} vs {1e3 * r['paper_s_on']:.2f} ms "
+                f"({r['paper_off_over_on']:.2f}x the time); stencil {r['stencil_n']}^2 f32 "
+                f"{r['stencil_nodes_per_s_off'] / 1e9:.2f} vs {r['stencil_nodes_per_s_on'] / 1e9:.2f} G node-updates/s; "
+                f"Lloyd {r['lloyd_side']}^2, {r['lloyd_robots']} robots {1e3 * r['lloyd_s_off']:.1f} vs "
+                f"{1e3 * r['lloyd_s_on']:.1f} ms ({r['lloyd_off_over_on']:.2f}x the time)")
     if k == "batch":
         return (f"batch B={r['B']}: {r['batch_steps_per_s']:.3g} scenario-steps/s vs one by one "
                 f"{r['one_by_one_steps_per_s']:.3g} -> {r['speedup']:.1f}x")

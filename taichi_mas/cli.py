@@ -53,6 +53,12 @@ def _common(p: argparse.ArgumentParser, arch=True):
     p.add_argument("--quiet", action="store_true", help="no progress bar, no summary")
 
 
+def _fast_math(p: argparse.ArgumentParser):
+    p.add_argument("--fast-math", action="store_true",
+                   help="let LLVM contract and reassociate floating point (faster; the last bits then depend on "
+                        "the CPU, see README: Reproducibility)")
+
+
 def build_parser() -> argparse.ArgumentParser:
     ap = argparse.ArgumentParser(prog="taichi-mas", description=__doc__.strip() if __doc__ else None)
     sub = ap.add_subparsers(dest="cmd", required=True)
@@ -62,6 +68,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--out", default=None, help="output folder (default: out/<config name>)")
     p.add_argument("--no-render", action="store_true", help="skip the animation")
     _common(p)
+    _fast_math(p)
 
     p = sub.add_parser("check", help="validate a config without running it")
     p.add_argument("config")
@@ -72,8 +79,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--out", default="renders/paper_icma05")
     p.add_argument("--no-render", action="store_true", help="skip the animation and figures")
     p.add_argument("--calibrate", action="store_true",
-                   help="only find K_c by bisection so that final/peak of the sum of readings is 34 %% (spec 7)")
+                   help="only find K_c by bisection so that final/peak of the sum of readings is 34 %% (docs/model.md §7)")
     _common(p)
+    _fast_math(p)
 
     p = sub.add_parser("plot", help="redraw the figures of a run (or of `paper`) folder without rerunning")
     p.add_argument("dir")
@@ -147,7 +155,7 @@ def _dispatch(args) -> int:
             warnings.warn(f"{args.config} has a [sweep] table, which `taichi-mas run` ignores: running its base "
                           f"scenario only (`taichi-mas sweep {args.config} --out DIR` runs the members)")
         out = prepare_out(args.out or Path("out") / Path(args.config).stem)
-        runtime.init(args.arch, args.precision, seed=sc.run.seed)
+        runtime.init(args.arch, args.precision, seed=sc.run.seed, fast_math=args.fast_math)
         from .runner import one_screen, run_scenario
 
         res = run_scenario(sc, out, quiet=args.quiet, render=False if args.no_render else None)
@@ -160,7 +168,7 @@ def _dispatch(args) -> int:
         sc = cfg.load(args.config, args.overrides)
         if not args.calibrate:  # which writes nothing
             prepare_out(args.out)
-        runtime.init(args.arch, args.precision, seed=sc.run.seed)
+        runtime.init(args.arch, args.precision, seed=sc.run.seed, fast_math=args.fast_math)
         if args.calibrate:
             from .paper import calibrate
 

@@ -13,7 +13,7 @@ from . import metrics
 from .layouts import sensor_positions, source_positions
 from .runtime import current, versions
 from .simulation import Simulation
-from .trackers import Snapshots, default_trackers
+from .trackers import Progress, Snapshots, default_trackers
 
 
 @dataclass
@@ -44,6 +44,7 @@ def summary_of(sim: Simulation, b: int, rows: np.ndarray) -> dict:
         "batch_size": sim.shape.B,
         "requested_arch": rt.requested_arch,
         "precision": rt.precision,
+        "fast_math": rt.fast_math,  # on, the last bits depend on the CPU
     }
     s.update(metrics.summarize(rows, sc))
     s["config"] = cfg.to_dict(sc)
@@ -107,7 +108,8 @@ def run_scenario(sc: cfg.Scenario, out: str | Path | None = None, quiet: bool = 
     if render and out is not None:
         from .render.animation import FrameRecorder
 
-        frames = FrameRecorder(sc, Path(out), quiet=quiet)
+        bar = next(t for t in trackers if isinstance(t, Progress))
+        frames = FrameRecorder(sc, Path(out), quiet=quiet, progress=bar)
         trackers.append(frames)
     trackers.extend(extra_trackers)
     t0 = time.perf_counter()
@@ -142,7 +144,8 @@ def one_screen(summary: dict, info: dict, out: Path | None = None) -> str:
         f"{s['n_sensors']} sensors, {s['n_robots']} robots",
         f"time            {s['steps']} steps of {s['config']['time']['dt']} s, {s['substeps']} substep(s) each "
         f"(dt_s = {s['dt_substep']:.4g} s)",
-        f"arch            {info['arch']} ({s['precision']}), engine {s['engine']}, {info['device']}",
+        f"arch            {info['arch']} ({s['precision']}{', fast-math' if s.get('fast_math') else ''}), "
+        f"engine {s['engine']}, {info['device']}",
         f"compile         {info['compile_time_s']:.2f} s;  stepping {info['wall_time_s'] * 1e3:.1f} ms",
         f"sensor sum      peak {s['peak_sensor_sum']:.4g} at t = {s['t_peak']:.3f} s, final "
         f"{s['final_sensor_sum']:.4g} ({100 * s['final_over_peak']:.1f} % of peak), "

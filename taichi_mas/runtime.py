@@ -49,7 +49,8 @@ def ensure(precision: str, arch: str | None = None) -> Runtime:
     else a new one (which drops every field: the caches are cleared in init)."""
     rt = _current
     if rt is None or rt.precision != precision or (arch and arch != rt.requested_arch):
-        rt = init(arch or (rt.requested_arch if rt else None), precision, rt.seed if rt else 0)
+        rt = init(arch or (rt.requested_arch if rt else None), precision, rt.seed if rt else 0,
+                  fast_math=rt.fast_math if rt else False)
     return rt
 
 

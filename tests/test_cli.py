@@ -80,3 +80,15 @@ def test_out_that_cannot_be_a_folder_is_refused_before_any_work(tmp_path, cmd, w
 def test_bench_out_that_is_a_folder_is_refused(tmp_path):
     r = cli(["bench", "--quick", "--out", str(tmp_path)], timeout=60)
     assert r.returncode == 2 and "is a folder; name a file" in r.stderr and "Traceback" not in r.stderr
+
+
+def test_fast_math_is_opt_in_and_recorded(tmp_path):
+    import json
+
+    for flag, want in (([], False), (["--fast-math"], True)):
+        out = tmp_path / str(want)
+        r = cli(["run", PAPER, "--set", "time.T=0.01", "--no-render", "--out", str(out), *flag])
+        assert r.returncode == 0, r.stderr[-2000:]
+        assert json.loads((out / "summary.json").read_text())["fast_math"] is want
+        assert json.loads((out / "run_info.json").read_text())["fast_math"] is want
+        assert ("fast-math" in next(x for x in r.stdout.splitlines() if x.startswith("arch "))) is want

@@ -2,7 +2,7 @@
 does not grow with the robot count.
 
 ``update_cells(st, n)`` does what :func:`engine.cells_parallel` does (item 2
-of spec 11 for the members whose control update is due at step n, then the
+of docs/model.md §11 for the members whose control update is due at step n, then the
 per-step per-cell reading sums of the release law), with the same results.
 
 Geometry, fixed per sensor layout (:func:`refresh`): a grid of about one
@@ -806,7 +806,7 @@ def _add_sum(st: ti.template(), bn: ti.template(), bt, k, r, v):
 
 @ti.func
 def _tile_sums(st: ti.template(), bn: ti.template(), cs: ti.template(), b, t):
-    """Tile t's reading sums per list position (spec 7)."""
+    """Tile t's reading sums per list position (docs/model.md §7)."""
     bt = b * bn.n_tiles + t
     lo, n = _acc_list(st, bn, bt)
     for k in range(ti.min(TILE_SLOTS, n)):

@@ -1,4 +1,4 @@
-"""Sensors, Voronoi cells, centroids and the release law (spec 5-7).
+"""Sensors, Voronoi cells, centroids and the release law (docs/model.md §5-7).
 
 Per-item functions on one member ``b``: a sensor ``s`` or a robot ``r``. The
 engine loops over them serially (fused kernel) or in parallel; every
@@ -280,7 +280,7 @@ def build_cell_lists(st: ti.template(), b):
             st.cell_fill[b, r] += 1
 
 
-# --- release law (spec 7) -------------------------------------------------------
+# --- release law (docs/model.md §7) -------------------------------------------------------
 
 @ti.func
 def add_reading_to_cells(st: ti.template(), b, s):

@@ -35,7 +35,7 @@ class ConfigError(ValueError):
 
 @dataclass(frozen=True)
 class Grid:
-    nx: int = 31  # nodes along x, boundary nodes included (spec 1)
+    nx: int = 31  # nodes along x, boundary nodes included (docs/model.md §1)
     ny: int = 31  # nodes along y
     Lx: float = 1.0  # domain width [length]
     Ly: float = 1.0  # domain height [length]
@@ -44,8 +44,8 @@ class Grid:
 @dataclass(frozen=True)
 class Time:
     T: float = 5.0  # simulated time [s]
-    dt: float = 0.002  # control step [s] (spec 2, 11)
-    substeps: int = 0  # field substeps per control step; 0 = smallest stable (spec 2)
+    dt: float = 0.002  # control step [s] (docs/model.md §2, 11)
+    substeps: int = 0  # field substeps per control step; 0 = smallest stable (docs/model.md §2)
 
 
 @dataclass(frozen=True)
@@ -80,7 +80,7 @@ class Initial:
 
 @dataclass(frozen=True)
 class Source:
-    strength: float = 0.0  # A0 [mass/s] (spec 4: mass = trapezoid integral)
+    strength: float = 0.0  # A0 [mass/s] (docs/model.md §4: mass = trapezoid integral)
     profile: str = "constant"  # "constant": A0; "exp": A0*exp(-decay*t)
     decay: float = 1.0  # [1/s], for profile "exp"
     t_on: float = 0.0  # the source is on for t_on <= t < t_off [s]
@@ -92,7 +92,7 @@ class Source:
 
 @dataclass(frozen=True)
 class Sensors:
-    layout: str = "mesh"  # "mesh" | "nodes" | "list" | "none" (spec 5)
+    layout: str = "mesh"  # "mesh" | "nodes" | "list" | "none" (docs/model.md §5)
     nx: int = 29  # mesh: points along x
     ny: int = 29  # mesh: points along y
     x_range: tuple[float, float] = (1 / 30, 29 / 30)  # mesh: first and last x [length]
@@ -119,14 +119,14 @@ class Robots:
 
 @dataclass(frozen=True)
 class Control:
-    mode: str = "cvt"  # "cvt" | "uniform" (robots stay) | "uncontrolled" (no release) (spec 10)
-    K_c: float = 0.0  # release gain [mass/s per unit concentration] (spec 7)
+    mode: str = "cvt"  # "cvt" | "uniform" (robots stay) | "uncontrolled" (no release) (docs/model.md §10)
+    K_c: float = 0.0  # release gain [mass/s per unit concentration] (docs/model.md §7)
     period: float = 0.1  # CVT recomputation period [s]
 
 
 @dataclass(frozen=True)
 class Voronoi:
-    model: str = "exact"  # "exact" | "gabriel" (paper Sec. IV-A, spec 6)
+    model: str = "exact"  # "exact" | "gabriel" (paper Sec. IV-A, docs/model.md §6)
     comm_radius: tuple[float, ...] = (INF,)  # R_i [length]: one value for all robots, or one per robot
     max_overlap: int = 8  # gabriel: most cells one sensor may belong to (storage bound)
     max_neighbours: int = 32  # gabriel: most Voronoi neighbours one robot may have
@@ -135,7 +135,7 @@ class Voronoi:
 @dataclass(frozen=True)
 class Obstacle:
     waypoints: tuple[tuple[float, float], ...] = ()  # path [length], at least one point
-    speed: float = 0.3  # [length/s]; rests at the last waypoint (spec 9)
+    speed: float = 0.3  # [length/s]; rests at the last waypoint (docs/model.md §9)
     radius: float = 0.0  # [length]; distances are to the surface
 
 
@@ -211,7 +211,7 @@ class Scenario:
         return int(math.ceil(self.robots.t_react / self.time.dt - 1e-9))
 
     def stable_substeps(self) -> int:
-        """Smallest s with k*(dt/s)*(1/hx^2+1/hy^2) <= 0.45 (spec 2)."""
+        """Smallest s with k*(dt/s)*(1/hx^2+1/hy^2) <= 0.45 (docs/model.md §2)."""
         lam = self.diffusion.k * self.time.dt * (1 / self.hx ** 2 + 1 / self.hy ** 2)
         return max(1, math.ceil(lam / 0.45 - 1e-12))
 
@@ -504,7 +504,7 @@ def validate(sc: Scenario) -> None:
         if lam > 0.5:
             raise ConfigError(
                 f"{s}: time.substeps = {sc.time.substeps} is unstable: k*dt_s*(1/hx^2+1/hy^2) = {lam:.4g} "
-                f"> 1/2 (spec 2). Use time.substeps >= {math.ceil(lam * sc.time.substeps / 0.5)} "
+                f"> 1/2 (docs/model.md §2). Use time.substeps >= {math.ceil(lam * sc.time.substeps / 0.5)} "
                 f"or 0 for the automatic {sc.stable_substeps()}",
                 key=("time.substeps", "time.dt", "diffusion.k", "grid.nx", "grid.ny", "grid.Lx", "grid.Ly"))
     for name in ("x0", "x1", "y0", "y1"):

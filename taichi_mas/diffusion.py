@@ -1,4 +1,4 @@
-"""The field: explicit Euler on the 5-point Laplacian (spec sections 1-4).
+"""The field: explicit Euler on the 5-point Laplacian (docs/model.md §1-4).
 
     rho' = rho + dt_s * (k * L(rho) + f_d + f_c)
 
@@ -29,7 +29,7 @@ def is_dirichlet(IP: ti.template(), b, side):
 
 @ti.func
 def fixed_value(P: ti.template(), IP: ti.template(), b, i, j, nx, ny):
-    """(is the node Dirichlet, its value), with the spec's corner rule."""
+    """(is the node Dirichlet, its value), with the corner rule of docs/model.md §3."""
     fixed = False
     val = ti.f64(0.0)
     if (j == 0 and is_dirichlet(IP, b, Y0)) or (j == ny - 1 and is_dirichlet(IP, b, Y1)):

@@ -1,4 +1,4 @@
-"""The time step as kernels: one step of spec section 11 for every member.
+"""The time step as kernels: one step of docs/model.md §11 for every member.
 
 Two drivers share the per-item functions of :mod:`diffusion`, :mod:`cells`
 and :mod:`motion`:
@@ -82,7 +82,7 @@ def record_robots(st: ti.template(), b, row, n):
 
 @ti.func
 def write_row(st: ti.template(), b, row, n, mass, s_sum, n_safe):
-    """Item 4 of spec 11: the row of step n (the robots' unavoidable count is added by the step)."""
+    """Item 4 of docs/model.md §11: the row of step n (the robots' unavoidable count is added by the step)."""
     st.series[b, row, C_T] = n * st.P[b, I.DT]
     st.series[b, row, C_MASS] = mass
     st.series[b, row, C_SUM] = s_sum
@@ -213,7 +213,7 @@ def observe_member(st: ti.template(), b, n, p, row, with_mass):
 
 @ti.func
 def advance_member(st: ti.template(), b, n0, n_steps, p0, observe_last):
-    """Steps n0 .. n0+n_steps-1 of member b, serially (spec 11, items 1-6)."""
+    """Steps n0 .. n0+n_steps-1 of member b, serially (docs/model.md §11, items 1-6)."""
     p = p0
     for m in range(n_steps + observe_last):
         n = n0 + m

@@ -8,7 +8,7 @@ import numpy as np
 
 
 def sensor_positions(sc) -> np.ndarray:
-    """(n_sensors, 2) sensor coordinates, spec section 5, row-major in y then x."""
+    """(n_sensors, 2) sensor coordinates, docs/model.md §5, row-major in y then x."""
     se = sc.sensors
     if se.layout == "none":
         return np.zeros((0, 2))

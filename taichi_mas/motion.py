@@ -1,15 +1,15 @@
 """Things that move: waypoint paths, the repulsive field, robot dynamics.
 
 Paths (moving sources and obstacles) follow their waypoints at constant speed
-and rest at the last one (spec 9). Robots are unit-mass double integrators
-(spec 8, paper eq. 10):
+and rest at the last one (docs/model.md §9). Robots are unit-mass double integrators
+(docs/model.md §8, paper eq. 10):
 
     F = -k_p (p - c) - k_v v + sum_obstacles F_rep,   |F| <= a_max
     v += F dt;  p += v dt;  p clamped into the domain, the velocity component
     into the wall set to 0.
 
 F_rep is Ge & Cui's velocity-aware repulsive force (paper eqs. 6-9) with the
-spec's stopping distance rho_m = v_RO^2 / (2 a_max) and full braking where
+stopping distance of docs/model.md §9 rho_m = v_RO^2 / (2 a_max) and full braking where
 rho_s - rho_m <= 0 (collision unavoidable).
 """
 
@@ -90,7 +90,7 @@ def saturate(f, a_max):
 
 @ti.func
 def integrate(p, v, f, dt, Lx, Ly):
-    """Semi-implicit Euler and the domain clamp of spec 8."""
+    """Semi-implicit Euler and the domain clamp of docs/model.md §8."""
     v_new = v + f * dt
     p_new = p + v_new * dt
     if p_new[0] < 0.0:

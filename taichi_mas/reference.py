@@ -1,4 +1,4 @@
-"""A plain NumPy implementation of a whole scenario, step for step (spec 11).
+"""A plain NumPy implementation of a whole scenario, step for step (docs/model.md §11).
 
 What a user would write without Taichi: array slicing for the stencil and a
 Python loop over steps and robots. It serves twice: as the baseline of

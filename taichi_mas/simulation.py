@@ -1,4 +1,4 @@
-"""The sequencer: a batch of scenarios advanced through spec section 11.
+"""The sequencer: a batch of scenarios advanced through docs/model.md §11.
 
 ``Simulation([sc_1, ..., sc_B])`` owns the Taichi fields of one batch (a
 leading axis B on every per-scenario field) and advances all members in the
@@ -338,7 +338,7 @@ class Simulation:
         return rows
 
     def observe(self) -> np.ndarray:
-        """Items 1-4 of spec 11 at the current step without advancing:
+        """Items 1-4 of docs/model.md §11 at the current step without advancing:
         readings, the cell update when one is due, release rates, and the
         row (returned, (B, columns); not added to the series)."""
         if not self._compiled:

@@ -1,7 +1,7 @@
 """The field update of the parallel (large-grid) driver, at memory speed.
 
 ``advance_field(st, p, t0, n_sub, dt_s)`` advances rho by ``n_sub`` substeps
-of spec 2-4 from parity ``p`` at time ``t0``; afterwards the field is at
+of docs/model.md §2-4 from parity ``p`` at time ``t0``; afterwards the field is at
 parity ``(p + n_sub) % 2``. Substep ``sub`` adds its sources at
 ``t0 + sub * dt_s``, exactly as a loop of ``engine.substep_parallel`` does,
 and every substep applies the Dirichlet values and Robin ghost nodes.
@@ -274,7 +274,7 @@ def is_inner_pair(i, nx):
 
 @ti.kernel
 def substep(st: ti.template(), p: ti.i32, t: ti.f64):
-    """rho[:, p] -> rho[:, 1-p]: one substep of spec 2-4, sources at time t.
+    """rho[:, p] -> rho[:, 1-p]: one substep of docs/model.md §2-4, sources at time t.
 
     Parallel over (member, pair of rows). The same result as
     ``engine.substep_parallel`` up to the order in which fast math

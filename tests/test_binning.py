@@ -3,7 +3,7 @@
 Expected values come from: a NumPy twin that compares every sensor with
 every robot (labels: ties to the lower index, as np.argmin), np.bincount
 sums in f64 (masses, centroids, counts, reading sums), an O(n^3) check of
-the Gabriel definition (spec 6), and the plain kernels of engine.py
+the Gabriel definition (docs/model.md §6), and the plain kernels of engine.py
 (cells.nearest_robot, cells.gabriel_robot), which must agree to the bit.
 """
 
@@ -162,7 +162,7 @@ def test_stale_layout_still_exact(exact_sim):
 
 
 def gabriel_twin(p, R):
-    """Neighbour sets straight from spec 6: j within R_i, no other heard
+    """Neighbour sets straight from docs/model.md §6: j within R_i, no other heard
     robot strictly inside the disk on p_i p_j. O(n^3)."""
     n = len(p)
     out = []

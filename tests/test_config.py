@@ -100,7 +100,7 @@ def test_overrides_are_typed_and_checked():
 
 
 def test_substeps_chosen_by_the_spec_bound():
-    # spec 2: smallest s with k (dt/s) (1/hx^2 + 1/hy^2) <= 0.45
+    # docs/model.md §2: smallest s with k (dt/s) (1/hx^2 + 1/hy^2) <= 0.45
     sc = config.load(PAPER, ["grid.nx=121", "grid.ny=61"])
     lam = 0.01 * 0.002 * (120 ** 2 + 60 ** 2)
     assert sc.substeps == math.ceil(lam / 0.45)

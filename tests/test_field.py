@@ -30,7 +30,7 @@ def mass_series(sim):
 
 
 def test_zero_flux_conserves_mass_f64():
-    # spec 3: with zero-flux walls and no sources the trapezoid mass is an
+    # docs/model.md §3: with zero-flux walls and no sources the trapezoid mass is an
     # exact invariant of the scheme; only round-off remains (f64: 1e-12).
     sc = scenario(initial={"type": "gaussian", "amplitude": 1.0, "center": [0.3, 0.6], "sigma": 0.1})
     sim = Simulation(sc).run()
@@ -65,7 +65,7 @@ def test_robin_flux_changes_mass_at_k_C1_L(side, length):
 
 
 def test_paper_source_mass_matches_integral():
-    # spec 4: A(t) = (20/900) e^-t, so M(t) = (20/900)(1 - e^-t). The scheme
+    # docs/model.md §4: A(t) = (20/900) e^-t, so M(t) = (20/900)(1 - e^-t). The scheme
     # adds A(t_m) dt_s each substep: a left Riemann sum, which for a
     # decreasing A overshoots the integral by between 0 and dt * (A(0) - A(t)).
     A0 = 20 / 900

@@ -90,7 +90,7 @@ def test_release_is_the_clamped_cell_mean(tmp_path):
     sim.observe()
     labels, r = sim.labels()[0], sim.readings()[0]
     u = sim.robots()["release"][0]
-    # spec 7: u_i = max(0, K_c * mean reading of cell i), 0 for an empty cell
+    # docs/model.md §7: u_i = max(0, K_c * mean reading of cell i), 0 for an empty cell
     for i in range(N_ROBOTS):
         cell = r[labels == i]
         want = max(0.0, 0.1 * cell.mean()) if len(cell) else 0.0
@@ -211,7 +211,7 @@ def test_repulsive_force_hand_values():
 
 @pytest.mark.parametrize("seed", range(5))
 def test_repulsive_force_is_minus_gradient(seed):
-    # spec 9: F_rep = -(grad_p U + grad_v U), by central differences on U
+    # docs/model.md §9: F_rep = -(grad_p U + grad_v U), by central differences on U
     rng = np.random.default_rng(seed)
     while True:
         p = rng.uniform(0.4, 0.6, 2)

@@ -1,6 +1,6 @@
 """End to end against an independent NumPy implementation (taichi_mas.reference).
 
-The reference is written from the spec with array slicing and Python loops;
+The reference is written from docs/model.md with array slicing and Python loops;
 no kernel code is shared with the engine except the set-up geometry. Over a
 whole paper run the two agree to accumulated round-off (measured 4.5e-15
 relative on the sum of readings, 2.2e-16 on positions): the reductions sum in

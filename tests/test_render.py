@@ -308,7 +308,7 @@ def test_frame_numbers_are_those_of_the_state_at_t(short_run):
     assert [round(t, 9) for t, _, _ in rec.numbers] == [0.0, 0.05, 0.1, 0.15, 0.2]
     for t, s_sum, safe in rec.numbers:
         k = int(np.argmin(np.abs(rows[:, engine.C_T] - t)))
-        # the row for t_n holds the readings of rho(t_n) (spec 11 items 1 and 4)
+        # the row for t_n holds the readings of rho(t_n) (docs/model.md §11 items 1 and 4)
         assert s_sum == pytest.approx(rows[k, engine.C_SUM], rel=1e-12, abs=1e-15)
         assert safe == pytest.approx(rows[k, engine.C_SAFE], abs=1e-12)
 

@@ -47,7 +47,7 @@ def bound(n_sub, field, precision):
 def member(tmp_path, seed, boundary, sources):
     rng = np.random.default_rng(seed)
     path = tmp_path / f"ic{seed}.npy"
-    # positive readings, so that every actuator releases (spec 7)
+    # positive readings, so that every actuator releases (docs/model.md §7)
     np.save(path, rng.uniform(0.0, 1.0, (NX, NY)))
     dt = 0.002
     h2 = min(1 / (NX - 1), 1 / (NY - 1)) ** 2

@@ -6,7 +6,7 @@ from taichi_mas.reference import _weights as reference_weights
 
 
 def step_field(rho, sc, sources_at=None, t=0.0):
-    """One explicit substep of spec 2-4, written straight from the spec with
+    """One explicit substep of docs/model.md §2-4, written straight from docs/model.md with
     ghost nodes in a padded array. sources_at(t) -> [(x, y, mass_rate)]."""
     nx, ny = rho.shape
     hx, hy, k = sc.hx, sc.hy, sc.diffusion.k
@@ -70,7 +70,7 @@ def centroids(q, p, readings, labels):
 
 
 def repulsive_potential(p, v, po, vo, radius, rho_0, eta, a_max):
-    """U of paper eq. 8 with the spec's rho_m = v_RO^2 / (2 a_max)."""
+    """U of paper eq. 8 with rho_m of docs/model.md §9 = v_RO^2 / (2 a_max)."""
     rel = po - p
     d_c = np.linalg.norm(rel)
     n = rel / d_c

@@ -1,6 +1,6 @@
 """Colours of the renders: a diverging map built in CIELAB, the value norm, overlay colours.
 
-The field is signed (spec 1: positive = pollutant, negative = excess
+The field is signed (docs/model.md §1: positive = pollutant, negative = excess
 neutraliser), so the map is diverging and centred on 0: blue for overdose,
 neutral near-white at 0, red for pollutant. Each half is a straight line in
 CIELAB between the end and the neutral colour, so every step of the table

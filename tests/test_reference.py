@@ -2,11 +2,11 @@
 
 The reference is written from docs/model.md with array slicing and Python loops;
 no kernel code is shared with the engine except the set-up geometry. Over a
-whole paper run the two agree to accumulated round-off (measured 4.5e-15
-relative on the sum of readings, 2.2e-16 on positions): the reductions sum in
-different orders and FMA contraction differs. The tolerance, 1e-12, leaves
-room for other CPUs' contraction choices and still catches any change of the
-physics (a wrong ghost factor or release law moves these numbers by > 1e-4).
+whole paper run the two agree to accumulated round-off (2.6e-15 relative on
+the sum of readings, positions equal, measured with fast-math off): the
+reductions sum in different orders. The tolerance, 1e-12, still catches any
+change of the physics (a wrong ghost factor or release law moves these
+numbers by > 1e-4).
 """
 
 import numpy as np
@@ -23,7 +23,7 @@ def test_paper_run_matches_numpy_reference(mode):
     rows = Simulation(sc).run().series()
     np.testing.assert_allclose(rows[:, engine.C_SUM], ref["sensor_sum"], rtol=1e-12, atol=1e-14)
     np.testing.assert_allclose(rows[:, engine.C_MASS], ref["mass"], rtol=1e-12, atol=1e-16)
-    # counts of safe sensors are equal; the fraction differs by fast-math division (1 ulp)
+    # counts of safe sensors are equal (compared as counts: the fraction is a division)
     np.testing.assert_array_equal(np.rint(rows[:, engine.C_SAFE] * 841), np.rint(ref["safe_fraction"] * 841))
     for r in range(sc.n_robots):
         base = engine.N_BASE + engine.N_PER_ROBOT * r

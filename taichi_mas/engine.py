@@ -33,6 +33,9 @@ N_PER_ROBOT = 8
 NAN = float("nan")
 
 
+INITIAL_ZERO, INITIAL_GAUSSIAN, INITIAL_ARRAY = range(3)  # fill_initial's kinds (config initial.type)
+
+
 def n_columns(n_robots: int) -> int:
     return N_BASE + N_PER_ROBOT * n_robots
 
@@ -355,7 +358,7 @@ def _load(f: ti.template(), a: ti.template()):
 
 
 @ti.kernel
-def upload(st: ti.template(), P: ti.types.ndarray(), IP: ti.types.ndarray(), rho: ti.types.ndarray(),
+def upload(st: ti.template(), P: ti.types.ndarray(), IP: ti.types.ndarray(),
            src: ti.types.ndarray(), src_wp: ti.types.ndarray(), src_nwp: ti.types.ndarray(),
            ob_wp: ti.types.ndarray(), ob_nwp: ti.types.ndarray(), ob_par: ti.types.ndarray(),
            sensor_q: ti.types.ndarray(), sensor_ij: ti.types.ndarray(), sensor_t: ti.types.ndarray(),
@@ -364,7 +367,6 @@ def upload(st: ti.template(), P: ti.types.ndarray(), IP: ti.types.ndarray(), rho
     from_numpy per field, which dominated a warm start)."""
     _load(st.P, P)
     _load(st.IP, IP)
-    _load(st.rho, rho)
     _load(st.src, src)
     _load(st.src_wp, src_wp)
     _load(st.src_nwp, src_nwp)
@@ -385,6 +387,40 @@ def upload(st: ti.template(), P: ti.types.ndarray(), IP: ti.types.ndarray(), rho
         st.block_acc[idx] = 0.0
     for idx in ti.grouped(st.series):
         st.series[idx] = 0.0
+
+
+@ti.kernel
+def fill_initial(st: ti.template(), b: ti.i32, kind: ti.i32, amplitude: ti.f64, cx: ti.f64, cy: ti.f64,
+                 sigma: ti.f64, given: ti.types.ndarray()):
+    """rho[b] at t = 0, written in place in the run's precision (no host copy
+    of the grid): parity 0 the initial state (docs/model.md §1), zero,
+    amplitude exp(-|x - c|^2 / (2 sigma^2)) at the nodes, or the array
+    `given` (nx, ny), with the Dirichlet values holding from t = 0 (the
+    stepping's corner rule); parity 1, the scratch, zero. Needs st.P and
+    st.IP uploaded."""
+    nx, ny = st.nx, st.ny
+    hx, hy = st.P[b, I.HX], st.P[b, I.HY]
+    for i, j in ti.ndrange(nx, ny):
+        v = ti.f64(0.0)
+        if kind == INITIAL_GAUSSIAN:
+            x = i * hx
+            y = j * hy
+            r2 = (x - cx) ** 2 + (y - cy) ** 2
+            v = amplitude * ti.exp(-r2 / (2 * sigma ** 2))
+        elif kind == INITIAL_ARRAY:
+            v = ti.cast(given[i, j], ti.f64)
+        fixed, val = diffusion.fixed_value(st.P, st.IP, b, i, j, nx, ny)
+        if fixed:
+            v = val
+        st.rho[b, 0, i, j] = ti.cast(v, st.rho.dtype)
+        st.rho[b, 1, i, j] = ti.cast(0.0, st.rho.dtype)
+
+
+@ti.kernel
+def copy_member_field(rho: ti.template(), b: ti.i32, p: ti.i32, out: ti.types.ndarray()):
+    """out (nx, ny) = rho[b, p]: one member's field, without the whole batch."""
+    for i, j in ti.ndrange(rho.shape[2], rho.shape[3]):
+        out[i, j] = rho[b, p, i, j]
 
 
 @ti.kernel

@@ -101,7 +101,8 @@ def run_scenario(sc: cfg.Scenario, out: str | Path | None = None, quiet: bool = 
     (and the animation when render is on)."""
     sim = Simulation(sc)
     trackers = default_trackers(sim, quiet=quiet, label=label or sc.name)
-    snaps = Snapshots(sc.render.snapshots + (0.0,), sc.time.dt)
+    # the listed times and t = 0 (the layout figure); render.snapshots = [] keeps none
+    snaps = Snapshots(sc.render.snapshots + (0.0,) if sc.render.snapshots else (), sc.time.dt)
     trackers.append(snaps)
     render = sc.render.enabled if render is None else render
     frames = None

@@ -60,13 +60,63 @@ _STATE_CACHE: dict[Shape, "State"] = {}
 class State:
     """The fields of one batch, structure of arrays, sizes as attributes."""
 
-    def __init__(self, sh: Shape):
-        real = real_dtype()
+    @staticmethod
+    def specs(sh: Shape) -> dict[str, tuple[str, tuple[int, ...]]]:
+        """name -> (dtype, shape) of every field: "real" is the run's
+        precision. The one list that both allocates (__init__) and budgets
+        (taichi_mas.budget) the fields."""
         B = sh.B
         one = lambda n: max(n, 1)  # noqa: E731  (Taichi fields need non-zero sizes)
+        ns, nr = one(sh.n_sensors), one(sh.n_robots)
+        mo = sh.max_overlap if sh.gabriel else 1
+        mn = sh.max_neighbours if sh.gabriel else 1
+        n_blocks = max(1, math.ceil(sh.n_sensors / SENSOR_BLOCK))
+        return {
+            "rho": ("real", (B, 2, sh.nx, sh.ny)),
+            "P": ("f64", (B, I.N_P)),
+            "IP": ("i32", (B, I.N_IP)),
+            "src": ("f64", (B, one(sh.n_sources), I.N_S)),
+            "src_wp": ("f64", (B, one(sh.n_sources), one(sh.max_src_wp), 2)),
+            "src_nwp": ("i32", (B, one(sh.n_sources))),
+            "ob_wp": ("f64", (B, one(sh.n_obstacles), one(sh.max_ob_wp), 2)),
+            "ob_nwp": ("i32", (B, one(sh.n_obstacles))),
+            "ob_par": ("f64", (B, one(sh.n_obstacles), 2)),  # speed, radius
+            "sensor_q": ("f64", (ns, 2)),
+            "sensor_ij": ("i32", (ns, 2)),
+            "sensor_t": ("f64", (ns, 2)),
+            "reading": ("real", (B, ns)),
+            "label": ("i32", (B, ns)),
+            "pos": ("f64", (B, nr, 2)),
+            "vel": ("f64", (B, nr, 2)),
+            "centroid": ("f64", (B, nr, 2)),
+            "release": ("f64", (B, nr)),
+            "cell_acc": ("f64", (B, nr, 3)),
+            "cell_count": ("i32", (B, nr)),
+            "cell_sum": ("f64", (B, nr)),
+            "cell_start": ("i32", (B, nr + 1)),
+            "cell_fill": ("i32", (B, nr)),
+            "comm_radius": ("f64", (B, nr)),
+            "member": ("i32", (B, ns, mo)),
+            "cell_members": ("i32", (B, ns * mo)),
+            "n_member": ("i32", (B, ns)),
+            "neighbour": ("i32", (B, nr, mn)),
+            "n_neighbour": ("i32", (B, nr)),
+            "poly": ("f64", (B, nr, 2, 4 + mn + 1, 2)),
+            "n_vertex": ("i32", (B, nr)),
+            "poly_side": ("i32", (B, nr)),
+            "cell_radius": ("f64", (B, nr)),
+            "overlap": ("f64", (B,)),
+            "overflow": ("i32", (B,)),
+            "block_acc": ("f64", (B, n_blocks, 3)),
+            "row_acc": ("f64", (B, sh.nx)),
+            "series": ("f64", (B, sh.chunk_rows + 1, engine.n_columns(sh.n_robots))),
+        }
+
+    def __init__(self, sh: Shape):
+        types = {"real": real_dtype(), "f64": ti.f64, "i32": ti.i32}
         self.shape = sh
         self.owner = None  # the Simulation using these fields now (Simulation.st checks it)
-        self.B, self.nx, self.ny = B, sh.nx, sh.ny
+        self.B, self.nx, self.ny = sh.B, sh.nx, sh.ny
         self.substeps = sh.substeps
         self.n_sensors, self.n_robots = sh.n_sensors, sh.n_robots
         self.n_sources, self.n_obstacles = sh.n_sources, sh.n_obstacles
@@ -76,48 +126,8 @@ class State:
         self.max_overlap, self.max_neighbours = sh.max_overlap, sh.max_neighbours
         self.block = SENSOR_BLOCK
         self.n_blocks = max(1, math.ceil(sh.n_sensors / SENSOR_BLOCK))
-        ns, nr = one(sh.n_sensors), one(sh.n_robots)
-        f64, i32 = ti.f64, ti.i32
-        self.rho = ti.field(real, shape=(B, 2, sh.nx, sh.ny))
-        self.P = ti.field(f64, shape=(B, I.N_P))
-        self.IP = ti.field(i32, shape=(B, I.N_IP))
-        self.src = ti.field(f64, shape=(B, one(sh.n_sources), I.N_S))
-        self.src_wp = ti.field(f64, shape=(B, one(sh.n_sources), one(sh.max_src_wp), 2))
-        self.src_nwp = ti.field(i32, shape=(B, one(sh.n_sources)))
-        self.ob_wp = ti.field(f64, shape=(B, one(sh.n_obstacles), one(sh.max_ob_wp), 2))
-        self.ob_nwp = ti.field(i32, shape=(B, one(sh.n_obstacles)))
-        self.ob_par = ti.field(f64, shape=(B, one(sh.n_obstacles), 2))  # speed, radius
-        self.sensor_q = ti.field(f64, shape=(ns, 2))
-        self.sensor_ij = ti.field(i32, shape=(ns, 2))
-        self.sensor_t = ti.field(f64, shape=(ns, 2))
-        self.reading = ti.field(real, shape=(B, ns))
-        self.label = ti.field(i32, shape=(B, ns))
-        self.pos = ti.field(f64, shape=(B, nr, 2))
-        self.vel = ti.field(f64, shape=(B, nr, 2))
-        self.centroid = ti.field(f64, shape=(B, nr, 2))
-        self.release = ti.field(f64, shape=(B, nr))
-        self.cell_acc = ti.field(f64, shape=(B, nr, 3))
-        self.cell_count = ti.field(i32, shape=(B, nr))
-        self.cell_sum = ti.field(f64, shape=(B, nr))
-        self.cell_start = ti.field(i32, shape=(B, nr + 1))
-        self.cell_fill = ti.field(i32, shape=(B, nr))
-        self.comm_radius = ti.field(f64, shape=(B, nr))
-        mo = sh.max_overlap if sh.gabriel else 1
-        mn = sh.max_neighbours if sh.gabriel else 1
-        self.member = ti.field(i32, shape=(B, ns, mo))
-        self.cell_members = ti.field(i32, shape=(B, ns * mo))
-        self.n_member = ti.field(i32, shape=(B, ns))
-        self.neighbour = ti.field(i32, shape=(B, nr, mn))
-        self.n_neighbour = ti.field(i32, shape=(B, nr))
-        self.poly = ti.field(f64, shape=(B, nr, 2, 4 + mn + 1, 2))
-        self.n_vertex = ti.field(i32, shape=(B, nr))
-        self.poly_side = ti.field(i32, shape=(B, nr))
-        self.cell_radius = ti.field(f64, shape=(B, nr))
-        self.overlap = ti.field(f64, shape=(B,))
-        self.overflow = ti.field(i32, shape=(B,))
-        self.block_acc = ti.field(f64, shape=(B, self.n_blocks, 3))
-        self.row_acc = ti.field(f64, shape=(B, sh.nx))
-        self.series = ti.field(f64, shape=(B, sh.chunk_rows + 1, engine.n_columns(sh.n_robots)))
+        for name, (dtype, shape) in self.specs(sh).items():
+            setattr(self, name, ti.field(types[dtype], shape=shape))
 
     @classmethod
     def get(cls, sh: Shape) -> "State":
@@ -159,7 +169,32 @@ def batch_shape(scenarios: list[Scenario], chunk_rows: int) -> Shape:
         noisy=any(s.sensors.noise_std > 0 for s in scenarios))
 
 
+def load_initial_file(sc: Scenario) -> np.ndarray:
+    """initial.path, checked: shape (nx, ny), finite (the one host copy of a
+    grid that a set-up makes: the file's own)."""
+    from pathlib import Path
+
+    nx, ny, ini = sc.grid.nx, sc.grid.ny, sc.initial
+    path = Path(ini.path)
+    if not path.is_absolute() and sc.source_file and not sc.source_file.startswith("<"):
+        path = Path(sc.source_file).parent / path
+    try:
+        f = np.load(path)
+    except (OSError, ValueError) as e:
+        raise ConfigError(f"{sc.source_file}: initial.path = {ini.path!r}: cannot load ({e})") from None
+    if f.shape != (nx, ny):
+        raise ConfigError(f"{sc.source_file}: initial.path {ini.path!r} has shape {f.shape}; "
+                          f"it must be (grid.nx, grid.ny) = ({nx}, {ny}), index [i, j] = node (i*hx, j*hy)")
+    if not np.issubdtype(f.dtype, np.floating) and not np.issubdtype(f.dtype, np.integer):
+        raise ConfigError(f"{sc.source_file}: initial.path {ini.path!r} holds {f.dtype} values; it must hold numbers")
+    if not np.all(np.isfinite(f)):
+        raise ConfigError(f"{sc.source_file}: initial.path {ini.path!r} holds NaN or inf values")
+    return np.ascontiguousarray(f, dtype=np.float64)
+
+
 def initial_field(sc: Scenario) -> np.ndarray:
+    """rho at t = 0 as a NumPy array (nx, ny): the host twin of
+    engine.fill_initial, for the reference implementation and tests."""
     nx, ny = sc.grid.nx, sc.grid.ny
     ini = sc.initial
     if ini.type == "zero":
@@ -170,21 +205,7 @@ def initial_field(sc: Scenario) -> np.ndarray:
         r2 = (x - ini.center[0]) ** 2 + (y - ini.center[1]) ** 2
         f = ini.amplitude * np.exp(-r2 / (2 * ini.sigma ** 2))
     else:
-        from pathlib import Path
-
-        path = Path(ini.path)
-        if not path.is_absolute() and sc.source_file and not sc.source_file.startswith("<"):
-            path = Path(sc.source_file).parent / path
-        try:
-            f = np.load(path)
-        except (OSError, ValueError) as e:
-            raise ConfigError(f"{sc.source_file}: initial.path = {ini.path!r}: cannot load ({e})") from None
-        if f.shape != (nx, ny):
-            raise ConfigError(f"{sc.source_file}: initial.path {ini.path!r} has shape {f.shape}; "
-                              f"it must be (grid.nx, grid.ny) = ({nx}, {ny}), index [i, j] = node (i*hx, j*hy)")
-        if not np.all(np.isfinite(f)):
-            raise ConfigError(f"{sc.source_file}: initial.path {ini.path!r} holds NaN or inf values")
-        f = f.astype(np.float64)
+        f = load_initial_file(sc)
     # the boundary values hold from t = 0 (corner rule as in the stepping)
     for side, sl in (("x0", (0, slice(None))), ("x1", (-1, slice(None)))):
         s = getattr(sc.boundary, side)
@@ -213,6 +234,23 @@ def sensor_stencil(sc: Scenario, q: np.ndarray):
     return np.stack([i0, j0], 1).astype(np.int32), np.stack([tx, ty], 1)
 
 
+def engine_for(sc: Scenario, name: str | None = None) -> str:
+    """The driver of a run: run.engine (or name), "auto" picking the fused
+    driver for small grids, which are launch-bound."""
+    name = name or sc.run.engine
+    if name == "auto":
+        name = "fused" if sc.grid.nx * sc.grid.ny <= 128 * 128 else "parallel"
+    return name
+
+
+def default_chunk_steps(sc: Scenario, B: int, engine_name: str) -> int:
+    """Rows kept on the device between two copies to NumPy: a whole paper run
+    per launch for small cases, within ~32 MB of rows; independent of T so
+    that runs of any length share compiled kernels."""
+    budget = max(1, 4_000_000 // (B * engine.n_columns(sc.n_robots)))
+    return sc.run.chunk_steps or min(2500 if engine_name == "fused" else 100, budget)
+
+
 class Simulation:
     """A batch of B scenarios (B = 1 for a single run)."""
 
@@ -223,17 +261,12 @@ class Simulation:
         self.scenarios = list(scenarios)
         base = self.scenarios[0]
         self.n_total = base.n_steps
-        name = engine_name or base.run.engine
-        if name == "auto":
-            name = "fused" if base.grid.nx * base.grid.ny <= 128 * 128 else "parallel"
-        self.engine = name
-        if chunk_steps is None:
-            # rows kept on the device between two copies to NumPy: a whole
-            # paper run per launch for small cases, within ~32 MB of rows;
-            # independent of T so that runs of any length share compiled kernels
-            budget = max(1, 4_000_000 // (len(self.scenarios) * engine.n_columns(base.n_robots)))
-            chunk_steps = base.run.chunk_steps or min(2500 if name == "fused" else 100, budget)
-        self.chunk_steps = max(1, chunk_steps)
+        self.engine = name = engine_for(base, engine_name)
+        self.chunk_steps = max(1, chunk_steps or default_chunk_steps(base, len(self.scenarios), name))
+        from .budget import estimate
+
+        estimate(self.scenarios, current().precision, render=False, engine=name,
+                 chunk_steps=self.chunk_steps).refuse_if_too_big()  # before any field is allocated
         self.shape = batch_shape(self.scenarios, self.chunk_steps)
         self._st = State.get(self.shape)
         self._st.fuse_substeps = base.run.fuse_substeps
@@ -263,7 +296,6 @@ class Simulation:
         st, sh, B = self.st, self.shape, self.shape.B
         P = np.zeros((B, I.N_P))
         IP = np.zeros((B, I.N_IP), dtype=np.int32)
-        rho = np.zeros((B, 2, sh.nx, sh.ny))
         src = np.zeros((B, max(sh.n_sources, 1), I.N_S))
         src[:, :, I.S_TOFF] = I.BIG
         src_wp = np.zeros((B, max(sh.n_sources, 1), max(sh.max_src_wp, 1), 2))
@@ -276,7 +308,6 @@ class Simulation:
         comm = np.zeros((B, nr))
         for b, sc in enumerate(self.scenarios):
             P[b], IP[b] = I.member_tables(sc)
-            rho[b, 0] = initial_field(sc)
             for k, s in enumerate(sc.sources):
                 src[b, k] = (s.strength, I.PROFILE[s.profile], s.decay, s.t_on, I._finite(s.t_off), s.speed)
                 pts = [s.position, *s.waypoints]
@@ -301,8 +332,14 @@ class Simulation:
         if len(q):
             qq[:len(q)] = q
             ij[:len(q)], tt[:len(q)] = sensor_stencil(self.scenarios[0], q)
-        engine.upload(st, P, IP, rho.astype(_np_real()), src, src_wp, src_nwp, ob_wp, ob_nwp, ob_par,
-                      qq, ij, tt, pos, comm)
+        engine.upload(st, P, IP, src, src_wp, src_nwp, ob_wp, ob_nwp, ob_par, qq, ij, tt, pos, comm)
+        none = np.zeros((1, 1))
+        for b, sc in enumerate(self.scenarios):
+            ini = sc.initial
+            kind = {"zero": engine.INITIAL_ZERO, "gaussian": engine.INITIAL_GAUSSIAN,
+                    "file": engine.INITIAL_ARRAY}[ini.type]
+            engine.fill_initial(st, b, kind, ini.amplitude, ini.center[0], ini.center[1], ini.sigma,
+                                load_initial_file(sc) if ini.type == "file" else none)
         engine.init_cells(st)
         self.n = 0
         self.parity = 0
@@ -441,9 +478,12 @@ class Simulation:
             return np.zeros((0, self.st.series.shape[2]))
         return np.concatenate([r[b] for r in self.rows], axis=0)
 
-    def field(self, b: int = 0) -> np.ndarray:
-        """rho of member b now, (nx, ny), index [i, j] = node (i*hx, j*hy)."""
-        return self.st.rho.to_numpy()[b, self.parity].astype(np.float64)
+    def field(self, b: int = 0, dtype=np.float64) -> np.ndarray:
+        """rho of member b now, (nx, ny), index [i, j] = node (i*hx, j*hy);
+        copies that member only. dtype None: the run's precision (no copy)."""
+        out = np.empty((self.shape.nx, self.shape.ny), dtype=_np_real())
+        engine.copy_member_field(self.st.rho, b, self.parity, out)
+        return out if dtype is None or out.dtype == dtype else out.astype(dtype)
 
     def fields(self) -> np.ndarray:
         return self.st.rho.to_numpy()[:, self.parity].astype(np.float64)

@@ -176,7 +176,7 @@ def capture(sim, b: int = 0) -> dict:
     sc = sim.scenarios[b]
     return {
         "t": sim.t,
-        "rho": sim.field(b),
+        "rho": sim.field(b, dtype=None),  # in the run's precision: an f32 run's snapshot is half the size
         "pos": rob["pos"][b].copy(),
         "vel": rob["vel"][b].copy(),
         "centroid": rob["centroid"][b].copy(),

@@ -15,7 +15,9 @@ Rows (each a dict in the JSON, a line in the table):
 - ``batch``: scenario-steps/s of B paper scenarios per launch against the
   same members one by one (benchmarks/batch_bench.py);
 - ``fast_math``: the paper run, a stencil pass and a Lloyd step with
-  Taichi's fast-math off (the default: the same numbers on every CPU) and on.
+  Taichi's fast-math off (the default: the same numbers on every CPU) and on;
+- ``memory``: peak RSS of field-only runs against their fields and the
+  budget's estimate (benchmarks/memory_bench.py).
 
 Every timing: warm-up (compile) excluded and reported apart, ti.sync()
 before the clock stops, the best of a few repeats.
@@ -196,6 +198,11 @@ def run(quick: bool, arch: str | None, log=print) -> list[dict]:
     for r in batch_bench.measure_batch((1, 16) if quick else (1, 16, 256, 4096), arch=arch):
         add({"row": "batch", **r})
     add(measure_fast_math(arch, quick))
+    if arch in (None, "cpu"):
+        import memory_bench
+
+        for r in memory_bench.measure_all((31, 2048) if quick else (31, 2048, 8192)):
+            add({"row": "memory", **r})
     for r in rows:
         r.setdefault("arch", env["arch"])
     return [{"row": "environment", **env}] + rows
@@ -236,6 +243,11 @@ def line(r: dict) -> str:
                 f"{r['stencil_nodes_per_s_off'] / 1e9:.2f} vs {r['stencil_nodes_per_s_on'] / 1e9:.2f} G node-updates/s; "
                 f"Lloyd {r['lloyd_side']}^2, {r['lloyd_robots']} robots {1e3 * r['lloyd_s_off']:.1f} vs "
                 f"{1e3 * r['lloyd_s_on']:.1f} ms ({r['lloyd_off_over_on']:.2f}x the time)")
+    if k == "memory":
+        grow = f"; above the {31}^2 run {r['growth_over_fields']:.2f}x the fields' growth" if "growth_over_fields" in r else ""
+        return (f"memory, field-only {r['n']}^2 {r['precision']} run: peak RSS {r['peak_rss_bytes'] / 2 ** 20:.0f} MiB, "
+                f"fields {r['field_bytes'] / 2 ** 20:.1f} MiB ({r['peak_over_fields']:.2f}x), budget estimate "
+                f"{r['estimate_bytes'] / 2 ** 20:.0f} MiB ({r['peak_over_estimate']:.2f}x){grow}")
     if k == "batch":
         return (f"batch B={r['B']}: {r['batch_steps_per_s']:.3g} scenario-steps/s vs one by one "
                 f"{r['one_by_one_steps_per_s']:.3g} -> {r['speedup']:.1f}x")

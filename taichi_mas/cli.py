@@ -70,9 +70,10 @@ def build_parser() -> argparse.ArgumentParser:
     _common(p)
     _fast_math(p)
 
-    p = sub.add_parser("check", help="validate a config without running it")
+    p = sub.add_parser("check", help="validate a config without running it; print its memory and work budget")
     p.add_argument("config")
     p.add_argument("--set", dest="overrides", action="append", default=[], metavar="KEY=VALUE")
+    p.add_argument("--precision", choices=("f32", "f64"), default="f64", help="of the run to budget (default f64)")
 
     p = sub.add_parser("paper", help="reproduce the paper: four runs (cvt, uniform, uncontrolled, cvt without the obstacle), figures, report.md")
     p.add_argument("--config", default=str(PAPER_CONFIG))
@@ -132,28 +133,51 @@ def main(argv=None) -> int:
         raise
 
 
+def check(config: str, overrides=(), precision: str = "f64") -> str:
+    """What `taichi-mas check` prints; raises ConfigError (BudgetError) for a
+    config that cannot run, or cannot fit."""
+    from .budget import estimate
+
+    sc = cfg.load(config, overrides)
+    runtime.arch_choice()  # a bad TI_ARCH would stop `run`: say so here too
+    plan = None
+    if sc.sweep:
+        from .sweep import load_spec
+
+        plan = load_spec(config, overrides)  # every member built and validated
+    bud = estimate(sc, precision).refuse_if_too_big()
+    lines = [f"{config}: ok — {sc.grid.nx} x {sc.grid.ny} nodes, {sc.n_steps} steps of {sc.time.dt} s, "
+             f"{sc.substeps} substep(s) each (stable bound: {sc.stable_substeps()}), "
+             f"{sc.n_robots} robots, {len(sc.obstacles)} obstacles, {len(sc.sources)} sources"]
+    lines += ["  " + x for x in bud.describe().splitlines()]
+    if plan is not None:
+        lines.append(f"{config}: [sweep] ok — {len(plan.members)} members over {', '.join(plan.keys)}")
+    return "\n".join(lines)
+
+
+def _budget(scenarios, precision: str, render: bool, say_long: bool = True) -> None:
+    """Refuse a run that cannot fit in memory, warn about a very long one: before any allocation."""
+    import warnings
+
+    from .budget import estimate
+
+    bud = estimate(scenarios, precision, render=render).refuse_if_too_big()
+    if say_long and bud.warning():
+        warnings.warn(bud.warning())
+
+
 def _dispatch(args) -> int:
     import warnings
 
     if args.cmd == "check":
-        sc = cfg.load(args.config, args.overrides)
-        runtime.arch_choice()  # a bad TI_ARCH would stop `run`: say so here too
-        plan = None
-        if sc.sweep:
-            from .sweep import load_spec
-
-            plan = load_spec(args.config, args.overrides)  # every member built and validated
-        print(f"{args.config}: ok — {sc.grid.nx} x {sc.grid.ny} nodes, {sc.n_steps} steps of {sc.time.dt} s, "
-              f"{sc.substeps} substep(s) each (stable bound: {sc.stable_substeps()}), "
-              f"{sc.n_robots} robots, {len(sc.obstacles)} obstacles, {len(sc.sources)} sources")
-        if plan is not None:
-            print(f"{args.config}: [sweep] ok — {len(plan.members)} members over {', '.join(plan.keys)}")
+        print(check(args.config, args.overrides, args.precision))
         return 0
     if args.cmd == "run":
         sc = cfg.load(args.config, args.overrides)
         if sc.sweep:
             warnings.warn(f"{args.config} has a [sweep] table, which `taichi-mas run` ignores: running its base "
                           f"scenario only (`taichi-mas sweep {args.config} --out DIR` runs the members)")
+        _budget([sc], args.precision, render=not args.no_render and sc.render.enabled)
         out = prepare_out(args.out or Path("out") / Path(args.config).stem)
         runtime.init(args.arch, args.precision, seed=sc.run.seed, fast_math=args.fast_math)
         from .runner import one_screen, run_scenario
@@ -166,6 +190,7 @@ def _dispatch(args) -> int:
         from .paper import reproduce
 
         sc = cfg.load(args.config, args.overrides)
+        _budget([sc], args.precision, render=not args.no_render)
         if not args.calibrate:  # which writes nothing
             prepare_out(args.out)
         runtime.init(args.arch, args.precision, seed=sc.run.seed, fast_math=args.fast_math)
@@ -201,7 +226,11 @@ def _dispatch(args) -> int:
         from .sweep import load_spec
         from .sweep import main as sweep_main
 
-        load_spec(args.spec, args.overrides)  # a bad spec is named before the folder is made
+        from .sweep import make_batches
+
+        plan = load_spec(args.spec, args.overrides)  # a bad spec is named before the folder is made
+        for bt in make_batches(plan.members, args.batch):
+            _budget([m.scenario for m in bt.members], args.precision, render=False, say_long=False)
         prepare_out(args.out)
 
         return sweep_main(args)

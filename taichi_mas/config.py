@@ -156,7 +156,7 @@ class Render:
     max_view: int = 512  # field views are downsampled to at most this many nodes a side
     palette_colors: int = 256  # GIF palette size (quantisation)
     format: str = "gif"  # "gif" | "mp4" (mp4 needs imageio-ffmpeg)
-    snapshots: tuple[float, ...] = (0.6, 1.0, 1.3, 1.8, 3.0, 3.9, 4.2)  # times whose state is saved [s]
+    snapshots: tuple[float, ...] = (0.6, 1.0, 1.3, 1.8, 3.0, 3.9, 4.2)  # times whose state is saved [s], with t = 0; [] = none
 
 
 @dataclass(frozen=True)
@@ -208,12 +208,21 @@ class Scenario:
 
     @property
     def react_step(self) -> int:
-        return int(math.ceil(self.robots.t_react / self.time.dt - 1e-9))
+        """The first step robots act; beyond the run (t_react = inf: never) it
+        is capped where the kernels' 32-bit step counter is."""
+        q = self.robots.t_react / self.time.dt
+        return MAX_INDEX if q >= MAX_INDEX else int(math.ceil(q - 1e-9))
+
+    def stability_number(self, dt_s: float | None = None) -> float:
+        """k dt_s (1/hx^2 + 1/hy^2) for a substep dt_s (default dt): inf, not
+        an exception, where the grid is too fine for floating point."""
+        def inv2(h):
+            return INF if h * h == 0 else 1 / (h * h)
+        return self.diffusion.k * (self.time.dt if dt_s is None else dt_s) * (inv2(self.hx) + inv2(self.hy))
 
     def stable_substeps(self) -> int:
         """Smallest s with k*(dt/s)*(1/hx^2+1/hy^2) <= 0.45 (docs/model.md §2)."""
-        lam = self.diffusion.k * self.time.dt * (1 / self.hx ** 2 + 1 / self.hy ** 2)
-        return max(1, math.ceil(lam / 0.45 - 1e-12))
+        return max(1, math.ceil(self.stability_number() / 0.45 - 1e-12))
 
     @property
     def substeps(self) -> int:
@@ -227,7 +236,8 @@ class Scenario:
 
     @property
     def n_robots(self) -> int:
-        return len(self.robot_positions)
+        # counted, not generated: a budget must size a swarm before building it
+        return len(self.robots.positions) if self.robots.layout == "list" else self.robots.count
 
 
 TOP_LEVEL_NOT_KEYS = {"source_file"}
@@ -417,7 +427,7 @@ def _coerce(typ, val, key: str, source: str):
         return val
     if typ is int:
         if isinstance(val, bool) or not isinstance(val, int):
-            if isinstance(val, float) and val.is_integer():
+            if isinstance(val, float) and val.is_integer() and abs(val) <= 2 ** 53:  # exactly an integer
                 return int(val)
             raise ConfigError(f"{source}: {key} must be an integer, got {val!r}")
         return val
@@ -465,13 +475,33 @@ def _choice(src, key, val, choices):
         raise ConfigError(f"{src}: {key} = {val!r} is not one of {', '.join(map(repr, choices))}{hint}", key=key)
 
 
-def _positive(src, key, val, allow_zero=False, finite=False):
-    """finite: inf is refused too (a length of the grid or the run, which
-    sizes arrays and step counts)."""
+def _positive(src, key, val, allow_zero=False, finite=True):
+    """finite=False: inf is allowed (a radius that reaches everything)."""
     if not math.isfinite(val) and (finite or val != INF) or (val < 0 if allow_zero else val <= 0):
         bound = ">= 0" if allow_zero else "> 0"
         raise ConfigError(f"{src}: {key} = {val!r} must be {'finite and ' if not math.isfinite(val) else ''}{bound}",
                           key=key)
+
+
+MAX_INDEX = 2 ** 31 - 1  # Taichi indexes a field, and the kernels count steps, with 32-bit integers
+
+
+def _int_range(src, key, val, lo, hi=MAX_INDEX, why=""):
+    if not lo <= val <= hi:
+        raise ConfigError(f"{src}: {key} = {val!r} must be in {lo}..{hi:,}{why}", key=key)
+
+
+def _finite(src, key, val):
+    if not math.isfinite(val):
+        raise ConfigError(f"{src}: {key} = {val!r} must be a finite number", key=key)
+
+
+def _count(src, keys, num, den, what, fix):
+    """num/den as a whole count of steps that the kernels' 32-bit counters hold."""
+    q = num / den
+    if not math.isfinite(q) or q > MAX_INDEX - 1:
+        raise ConfigError(f"{src}: {keys[0]} / {keys[1]} = {q:.3g} {what}: more than the {MAX_INDEX - 1:,} that "
+                          f"the kernels' 32-bit step counters hold; {fix}", key=keys)
 
 
 def _inside(src, key, pt, sc: Scenario, keys=()):
@@ -486,21 +516,37 @@ def _inside(src, key, pt, sc: Scenario, keys=()):
 def validate(sc: Scenario) -> None:
     """Every range check in one place; raises ConfigError."""
     s = sc.source_file or "<config>"
+    if not sc.name.strip() or sc.name.startswith(("/", "\\")) or ".." in sc.name.replace("\\", "/").split("/"):
+        raise ConfigError(f"{s}: name = {sc.name!r} names the animation file (<name>.gif) inside the output folder: "
+                          "give a non-empty name that is not an absolute path and has no '..'", key="name")
     g = sc.grid
     for key in ("nx", "ny"):
         if getattr(g, key) < 3:
             raise ConfigError(f"{s}: grid.{key} = {getattr(g, key)} must be >= 3 (two boundary nodes and one inside)", key=f"grid.{key}")
-    _positive(s, "grid.Lx", g.Lx, finite=True)
-    _positive(s, "grid.Ly", g.Ly, finite=True)
-    _positive(s, "time.T", sc.time.T, finite=True)
-    _positive(s, "time.dt", sc.time.dt, finite=True)
+    if 2 * g.nx * g.ny > MAX_INDEX:
+        gb = 2 * g.nx * g.ny * 8 / 2 ** 30
+        raise ConfigError(f"{s}: grid.nx x grid.ny = {g.nx:,} x {g.ny:,} nodes is too many: the field alone needs "
+                          f"{gb:.3g} GB of memory in f64 ({gb / 2:.3g} GB in f32), and Taichi indexes a field with "
+                          f"32-bit integers: its two time levels need 2 nx ny <= {MAX_INDEX:,} (at most 32,767 x "
+                          "32,767 nodes); use a coarser grid", key=("grid.nx", "grid.ny"))
+    _positive(s, "grid.Lx", g.Lx)
+    _positive(s, "grid.Ly", g.Ly)
+    _positive(s, "time.T", sc.time.T)
+    _positive(s, "time.dt", sc.time.dt)
+    _count(s, ("time.T", "time.dt"), sc.time.T, sc.time.dt, "steps", "use a larger time.dt or a shorter time.T")
     if abs(sc.n_steps * sc.time.dt - sc.time.T) > 1e-9 * sc.time.T:
         raise ConfigError(f"{s}: time.T = {sc.time.T} is not a whole number of time.dt = {sc.time.dt}", key=("time.T", "time.dt"))
     _positive(s, "diffusion.k", sc.diffusion.k, allow_zero=True)
-    if sc.time.substeps < 0:
-        raise ConfigError(f"{s}: time.substeps = {sc.time.substeps} must be >= 0 (0 = automatic)", key=f"time.substeps")
+    _int_range(s, "time.substeps", sc.time.substeps, 0, why=" (0 = automatic)")
+    lam = sc.stability_number()
+    if not math.isfinite(lam) or lam / 0.45 > MAX_INDEX:
+        raise ConfigError(f"{s}: diffusion.k = {sc.diffusion.k:g} with time.dt = {sc.time.dt:g} and h = "
+                          f"{sc.hx:.3g} x {sc.hy:.3g} would need {lam / 0.45:.3g} substeps per step for stability "
+                          f"(k dt_s (1/hx^2 + 1/hy^2) <= 0.45, docs/model.md §2), more than {MAX_INDEX:,}; use a "
+                          "smaller diffusion.k or time.dt, or a coarser grid",
+                          key=("diffusion.k", "time.dt", "grid.nx", "grid.ny", "grid.Lx", "grid.Ly"))
     if sc.time.substeps:
-        lam = sc.diffusion.k * (sc.time.dt / sc.time.substeps) * (1 / sc.hx ** 2 + 1 / sc.hy ** 2)
+        lam = sc.stability_number(sc.time.dt / sc.time.substeps)
         if lam > 0.5:
             raise ConfigError(
                 f"{s}: time.substeps = {sc.time.substeps} is unstable: k*dt_s*(1/hx^2+1/hy^2) = {lam:.4g} "
@@ -515,8 +561,10 @@ def validate(sc: Scenario) -> None:
                 raise ConfigError(f"{s}: boundary.{name}.{a} must be finite", key=f"boundary.{name}.{a}")
     ini = sc.initial
     _choice(s, "initial.type", ini.type, CHOICES["initial.type"])
-    if ini.type == "gaussian":
-        _positive(s, "initial.sigma", ini.sigma)
+    _finite(s, "initial.amplitude", ini.amplitude)
+    for j, c in enumerate(ini.center):
+        _finite(s, f"initial.center[{j}]", c)
+    _positive(s, "initial.sigma", ini.sigma)
     if ini.type == "file":
         if not ini.path:
             raise ConfigError(f"{s}: initial.type = 'file' needs initial.path (a .npy of shape ({g.nx}, {g.ny}))", key=("initial.type", "initial.path"))
@@ -526,6 +574,7 @@ def validate(sc: Scenario) -> None:
         if not math.isfinite(src.strength):
             raise ConfigError(f"{s}: {k}.strength must be finite", key=f"{k}.strength")
         _positive(s, f"{k}.decay", src.decay, allow_zero=True)
+        _finite(s, f"{k}.t_on", src.t_on)
         if not src.t_off > src.t_on:
             raise ConfigError(f"{s}: {k}: t_off = {src.t_off} must be after t_on = {src.t_on}", key=f"{k}")
         _inside(s, f"{k}.position", src.position, sc)
@@ -534,41 +583,55 @@ def validate(sc: Scenario) -> None:
         _positive(s, f"{k}.speed", src.speed, allow_zero=True)
     se = sc.sensors
     _choice(s, "sensors.layout", se.layout, CHOICES["sensors.layout"])
+    _int_range(s, "sensors.nx", se.nx, 1)
+    _int_range(s, "sensors.ny", se.ny, 1)
+    _int_range(s, "sensors.stride", se.stride, 1)
+    _int_range(s, "sensors.noise_seed", se.noise_seed, 0, why=" (a 32-bit seed)")
+    from .layouts import sensor_count
+
+    if sensor_count(sc) > MAX_INDEX // 4:
+        raise ConfigError(f"{s}: {sensor_count(sc):,} sensors are too many for 32-bit field indices (at most "
+                          f"{MAX_INDEX // 4:,}); use fewer (sensors.nx, sensors.ny, sensors.stride)",
+                          key=("sensors.nx", "sensors.ny", "sensors.stride", "sensors.layout", "grid.nx", "grid.ny"))
     if se.layout == "mesh":
-        if se.nx < 1 or se.ny < 1:
-            raise ConfigError(f"{s}: sensors.nx and sensors.ny must be >= 1", key=("sensors.nx", "sensors.ny"))
         _inside(s, "sensors.x_range/y_range (first corner)", (se.x_range[0], se.y_range[0]), sc,
                 ("sensors.x_range", "sensors.y_range"))
         _inside(s, "sensors.x_range/y_range (last corner)", (se.x_range[1], se.y_range[1]), sc,
                 ("sensors.x_range", "sensors.y_range"))
-    if se.layout == "nodes" and se.stride < 1:
-        raise ConfigError(f"{s}: sensors.stride = {se.stride} must be >= 1", key=f"sensors.stride")
     if se.layout == "list":
         if not se.points:
             raise ConfigError(f"{s}: sensors.layout = 'list' needs sensors.points = [[x, y], ...]", key=("sensors.layout", "sensors.points"))
         for j, p in enumerate(se.points):
             _inside(s, f"sensors.points[{j}]", p, sc)
     _positive(s, "sensors.noise_std", se.noise_std, allow_zero=True)
+    _finite(s, "sensors.safe_min", se.safe_min)
+    _finite(s, "sensors.safe_max", se.safe_max)
     if not se.safe_min <= se.safe_max:
         raise ConfigError(f"{s}: sensors.safe_min must be <= sensors.safe_max", key=("sensors.safe_min", "sensors.safe_max"))
     r = sc.robots
     _choice(s, "robots.layout", r.layout, CHOICES["robots.layout"])
+    _int_range(s, "robots.count", r.count, 0, MAX_INDEX // 64, " (the robots' fields are indexed with 32 bits)")
+    _int_range(s, "robots.seed", r.seed, 0, 2 ** 63 - 1)
+    if len(r.positions) > MAX_INDEX // 64:
+        raise ConfigError(f"{s}: robots.positions lists {len(r.positions):,} robots, more than {MAX_INDEX // 64:,}",
+                          key="robots.positions")
     if r.layout != "list" and r.count < 1:
         raise ConfigError(f"{s}: robots.layout = {r.layout!r} needs robots.count >= 1", key=("robots.layout", "robots.count"))
     if r.layout == "list" and r.count and r.count != len(r.positions):
         raise ConfigError(f"{s}: robots.count = {r.count} but robots.positions lists {len(r.positions)}; "
                           "drop robots.count or use robots.layout = 'grid' | 'random'", key=("robots.count", "robots.positions", "robots.layout"))
-    for j, p in enumerate(sc.robot_positions):
+    for j, p in enumerate(r.positions if r.layout == "list" else ()):  # grid and random lie inside by construction
         _inside(s, f"robots.positions[{j}] (robot {j + 1})", p, sc,
                 ("robots.positions", "robots.layout", "robots.count", "robots.seed"))
     for a in ("k_p", "k_v"):
         _positive(s, f"robots.{a}", getattr(r, a), allow_zero=True)
     _positive(s, "robots.a_max", r.a_max)
-    _positive(s, "robots.t_react", r.t_react, allow_zero=True)
+    _positive(s, "robots.t_react", r.t_react, allow_zero=True, finite=False)  # inf: the robots never act
     c = sc.control
     _choice(s, "control.mode", c.mode, CHOICES["control.mode"])
     _positive(s, "control.K_c", c.K_c, allow_zero=True)
     _positive(s, "control.period", c.period)
+    _count(s, ("control.period", "time.dt"), c.period, sc.time.dt, "steps", "use a shorter control.period")
     if abs(sc.period_steps * sc.time.dt - c.period) > 1e-9 or sc.period_steps < 1:
         raise ConfigError(f"{s}: control.period = {c.period} must be a whole multiple of time.dt = {sc.time.dt}", key=("control.period", "time.dt"))
     v = sc.voronoi
@@ -577,9 +640,9 @@ def validate(sc: Scenario) -> None:
     if len(v.comm_radius) not in (1, max(n, 1)):
         raise ConfigError(f"{s}: voronoi.comm_radius has {len(v.comm_radius)} values; give one, or one per robot ({n})", key=("voronoi.comm_radius", "robots"))
     for j, R in enumerate(v.comm_radius):
-        _positive(s, f"voronoi.comm_radius[{j}]", R)
-    if v.max_overlap < 1 or v.max_neighbours < 1:
-        raise ConfigError(f"{s}: voronoi.max_overlap and voronoi.max_neighbours must be >= 1", key=("voronoi.max_overlap", "voronoi.max_neighbours"))
+        _positive(s, f"voronoi.comm_radius[{j}]", R, finite=False)
+    _int_range(s, "voronoi.max_overlap", v.max_overlap, 1)
+    _int_range(s, "voronoi.max_neighbours", v.max_neighbours, 1)
     if n and se.layout == "none" and c.mode != "uncontrolled":
         raise ConfigError(f"{s}: robots need sensors: set sensors.layout, or control.mode = 'uncontrolled'", key=("robots", "sensors.layout", "control.mode"))
     for i, ob in enumerate(sc.obstacles):
@@ -594,19 +657,23 @@ def validate(sc: Scenario) -> None:
     _positive(s, "avoidance.eta", sc.avoidance.eta, allow_zero=True)
     rd = sc.render
     _choice(s, "render.format", rd.format, CHOICES["render.format"])
-    for a in ("stride", "width", "height", "max_view"):
-        if getattr(rd, a) < 1:
-            raise ConfigError(f"{s}: render.{a} must be >= 1", key=f"render.{a}")
-    if rd.width < 64 or rd.height < 64:
-        raise ConfigError(f"{s}: render.width and render.height must be >= 64 pixels", key=("render.width", "render.height"))
+    _int_range(s, "render.stride", rd.stride, 1)
+    _int_range(s, "render.width", rd.width, 64, 16384, " pixels")
+    _int_range(s, "render.height", rd.height, 64, 16384, " pixels")
+    _int_range(s, "render.max_view", rd.max_view, 2, 16384, " nodes a side")
     _positive(s, "render.fps", rd.fps)
+    if rd.fps > 100:
+        raise ConfigError(f"{s}: render.fps = {rd.fps:g} must be <= 100 (a GIF times its frames in 10 ms units)",
+                          key="render.fps")
+    _positive(s, "render.vmax", rd.vmax, allow_zero=True)
+    for j, t in enumerate(rd.snapshots):
+        _positive(s, f"render.snapshots[{j}]", t, allow_zero=True)
     if not 2 <= rd.palette_colors <= 256:
         raise ConfigError(f"{s}: render.palette_colors must be in 2..256", key=f"render.palette_colors")
     _choice(s, "run.engine", sc.run.engine, CHOICES["run.engine"])
-    if not 1 <= sc.run.fuse_substeps <= 16:
-        raise ConfigError(f"{s}: run.fuse_substeps = {sc.run.fuse_substeps} must be in 1..16", key=f"run.fuse_substeps")
-    if sc.run.chunk_steps < 0:
-        raise ConfigError(f"{s}: run.chunk_steps must be >= 0 (0 = automatic)", key=f"run.chunk_steps")
+    _int_range(s, "run.fuse_substeps", sc.run.fuse_substeps, 1, 16)
+    _int_range(s, "run.chunk_steps", sc.run.chunk_steps, 0, 10 ** 6, " (0 = automatic)")
+    _int_range(s, "run.seed", sc.run.seed, 0, MAX_INDEX, " (Taichi's 32-bit seed)")
 
 
 def to_dict(sc: Scenario) -> dict:

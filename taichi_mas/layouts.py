@@ -24,6 +24,18 @@ def sensor_positions(sc) -> np.ndarray:
     return np.stack([X.ravel(), Y.ravel()], axis=1)
 
 
+def sensor_count(sc) -> int:
+    """len(sensor_positions(sc)), counted without building them."""
+    se = sc.sensors
+    if se.layout == "none":
+        return 0
+    if se.layout == "list":
+        return len(se.points)
+    if se.layout == "mesh":
+        return se.nx * se.ny
+    return -(-sc.grid.nx // se.stride) * -(-sc.grid.ny // se.stride)
+
+
 def robot_positions(sc) -> tuple[tuple[float, float], ...]:
     r = sc.robots
     if r.layout == "list":

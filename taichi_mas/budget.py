@@ -1,0 +1,249 @@
+"""What a run needs, from its config alone, before anything is allocated.
+
+:func:`estimate` adds up the memory a run holds at its peak (the Taichi fields
+of the batch, the Lloyd step's tiles, the temporal-blocking rings, the rows
+kept on the host, the snapshots, the animation's buffers, the set-up's host
+copies and the process itself) and the work (node-updates), without building
+a sensor, a robot or a field: counts come from the config by arithmetic. The
+fields are sized by the same table that allocates them
+(:meth:`simulation.State.specs`). `check` prints it; `run`, `paper`, `sweep`
+and every :class:`simulation.Simulation` refuse a run that cannot fit, before
+the first allocation, and warn about one that will take very long.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import os
+from dataclasses import dataclass, field
+from pathlib import Path
+
+from .config import ConfigError, Scenario
+
+REAL_BYTES = {"f32": 4, "f64": 8}
+DTYPE_BYTES = {"f64": 8, "i32": 4}
+# resident besides the fields: Python, NumPy, Taichi with LLVM and the compiled
+# kernels, by driver. Peak RSS less the fields (`/usr/bin/time -v taichi-mas
+# run ... --no-render`, 2026-12-15): the paper config (fused) 148 MiB; field-only
+# f32 runs (parallel) of 2048^2 and 8192^2, 231 and 222 MiB. The animation's
+# kernels and buffers are counted apart
+PROCESS_BYTES = {"fused": 160 * 2 ** 20, "parallel": 240 * 2 ** 20}
+# node-updates/s assumed where `taichi-mas bench` has not measured this
+# machine (the CPU rates it measured on two cores: 1.2-2.4 G f32, 0.6-1.2 G f64)
+RENDER_PROCESS_BYTES = 100 * 2 ** 20
+DEFAULT_RATE = {"f32": 1.0e9, "f64": 0.5e9}
+LONG_RUN_S = 600.0  # a run estimated to take longer is started with a warning
+RESULTS = Path(__file__).resolve().parent.parent / "benchmarks" / "results.json"
+
+
+class BudgetError(ConfigError):
+    """A run that cannot fit in this machine's memory; the message gives the need, the limit and the fix."""
+
+
+@dataclass(frozen=True)
+class Budget:
+    where: str  # the config file (or name) the message names
+    parts: dict  # bytes, by what holds them
+    available: int | None  # bytes this process may still use, None when unknown
+    available_what: str
+    node_updates: float
+    steps: int
+    substeps: int
+    nodes: int
+    members: int
+    precision: str
+    rate: float  # node-updates/s used for the estimate
+    rate_what: str
+    notes: list = field(default_factory=list)
+
+    @property
+    def total(self) -> int:
+        return sum(self.parts.values())
+
+    @property
+    def seconds(self) -> float:
+        return self.node_updates / self.rate
+
+    def _largest(self) -> str:
+        top = sorted(self.parts.items(), key=lambda kv: -kv[1])
+        return ", ".join(f"{k} {_size(v)}" for k, v in top if v >= 0.005 * self.total)
+
+    def describe(self) -> str:
+        """Two lines for `taichi-mas check`."""
+        avail = f" of {_size(self.available)} {self.available_what}" if self.available is not None else ""
+        return (f"memory  about {_size(self.total)} in {self.precision}{avail} ({self._largest()})\n"
+                f"work    {self.node_updates:.3g} node-updates ({self.members} member(s) x {self.nodes:,} nodes "
+                f"x {self.steps:,} steps x {self.substeps} substep(s)), about {_duration(self.seconds)} at "
+                f"{self.rate / 1e9:.2g} G node-updates/s ({self.rate_what})")
+
+    def refuse_if_too_big(self) -> "Budget":
+        if self.available is not None and self.total > self.available:
+            big = max(self.parts.items(), key=lambda kv: kv[1])[0]
+            raise BudgetError(
+                f"{self.where}: this run needs about {_size(self.total)} of memory in {self.precision} "
+                f"({self.nodes:,} nodes: {self._largest()}), {self.available_what} has {_size(self.available)}; "
+                f"{FIXES.get(big, FIXES['fields'])}")
+        return self
+
+    def warning(self) -> str | None:
+        """The warning for a very long run (None if it is not)."""
+        if self.seconds <= LONG_RUN_S:
+            return None
+        return (f"{self.where}: this run is estimated to take about {_duration(self.seconds)} "
+                f"({self.node_updates:.3g} node-updates at {self.rate / 1e9:.2g} G/s, {self.rate_what}); "
+                "`taichi-mas check` shows the budget, and a coarser grid or a shorter time.T shortens it")
+
+
+FIXES = {
+    "fields": "use a coarser grid (grid.nx, grid.ny), fewer sensors, fewer members per batch (sweep --batch), "
+              "or --precision f32 (half the field)",
+    "rows kept": "the series keeps 8 bytes per column per step: shorten time.T, use fewer robots, or a larger time.dt",
+    "snapshots": "each snapshot keeps the whole field: list fewer times in render.snapshots (or none: [])",
+    "animation": "use --no-render, a larger render.stride, or a smaller render.width/render.height",
+    "tiles": "use fewer sensors (sensors.nx, sensors.ny, sensors.stride) or fewer robots",
+    "blocking rings": "set run.fuse_substeps = 1 (one pass per substep), or use a coarser grid",
+    "set-up": "use a smaller initial.path array (it is the grid's size) or a coarser grid",
+}
+
+
+def estimate(scenarios: Scenario | list[Scenario], precision: str = "f64", render: bool | None = None,
+             engine: str | None = None, chunk_steps: int | None = None) -> Budget:
+    """The budget of one batch (B = len(scenarios)); render: whether the
+    animation is written (None: render.enabled)."""
+    from . import engine as eng
+    from .layouts import sensor_count
+    from .simulation import SENSOR_BLOCK, Shape, State, default_chunk_steps, engine_for
+
+    scs = [scenarios] if isinstance(scenarios, Scenario) else list(scenarios)
+    sc = scs[0]
+    B = len(scs)
+    nx, ny = sc.grid.nx, sc.grid.ny
+    nodes = nx * ny
+    S, R = sensor_count(sc), sc.n_robots
+    name = engine_for(sc, engine)
+    chunk = max(1, chunk_steps or default_chunk_steps(sc, B, name))
+    rb = REAL_BYTES[precision]
+    gabriel = sc.voronoi.model == "gabriel"
+    sh = Shape(B=B, nx=nx, ny=ny, n_sensors=S, n_robots=R, n_sources=max(len(s.sources) for s in scs),
+               max_src_wp=max([1 + len(x.waypoints) for s in scs for x in s.sources] or [1]),
+               n_obstacles=max(len(s.obstacles) for s in scs),
+               max_ob_wp=max([len(o.waypoints) for s in scs for o in s.obstacles] or [1]),
+               substeps=sc.substeps, gabriel=gabriel, max_overlap=min(sc.voronoi.max_overlap, max(R, 1)),
+               max_neighbours=min(sc.voronoi.max_neighbours, max(R - 1, 1)), chunk_rows=chunk,
+               precision=precision, sensors_on_nodes=False, noisy=False)
+    sizes = {"real": rb, **DTYPE_BYTES}
+    parts = {"fields": sum(sizes[d] * math.prod(shape) for d, shape in State.specs(sh).values())}
+    parts["process"] = PROCESS_BYTES[name]
+    if name == "parallel" and S and R:
+        from .binning import COMBINE_PARTS, SUP_SLOTS, TILE_SLOTS, tile_split
+
+        sx, sy = tile_split(S, R)
+        T = R * sx * sy
+        parts["tiles"] = (4 * S + B * T * (TILE_SLOTS * (3 * 8 + 4 + 4) + 4 * 4)
+                          + B * R * (SUP_SLOTS * 4 + 4 * 8 * COMBINE_PARTS + 5 * 4)
+                          + B * (4 * S if gabriel else 0) + math.ceil(S / SENSOR_BLOCK) * 32)
+    if name == "parallel" and sc.substeps > 1 and sc.run.fuse_substeps > 1:
+        from .stencil import K_MAX, MIN_BLOCK_NODES, RING
+
+        if nodes >= MIN_BLOCK_NODES:
+            rows = max(8 * K_MAX, math.ceil(nx / (4 * (os.cpu_count() or 1))))
+            parts["blocking rings"] = B * math.ceil(nx / rows) * K_MAX * (RING + 2) * ny * rb
+    n_cols = eng.n_columns(R)
+    # every row is kept on the host (sim.rows), and member 0's are joined once more for its files
+    parts["rows kept"] = (B + 1) * (sc.n_steps + 1) * n_cols * 8
+    n_snap = len({round(t / sc.time.dt) for t in (*sc.render.snapshots, 0.0) if t <= sc.time.T}) \
+        if sc.render.snapshots else 0
+    parts["snapshots"] = n_snap * (nodes * rb + S * 12 + R * 7 * 8)
+    render = sc.render.enabled if render is None else render
+    if render:
+        from .render.animation import BUFFER_BYTES
+        from .render.raster import view_size
+
+        rd = sc.render
+        n_frames = sc.n_steps // rd.stride + 2
+        nvx, nvy = view_size(nx, ny, rd.max_view)
+        # kept views, encoded frames, the renderer's fields, and its kernels,
+        # Pillow and matplotlib (a paper run with the GIF peaked 174 MB above one without)
+        parts["animation"] = (min(BUFFER_BYTES, n_frames * nvx * nvy * 4) + n_frames * rd.width * rd.height
+                              + rd.width * rd.height * 40 + nvx * nvy * 32 + RENDER_PROCESS_BYTES)
+    setup = S * 120  # positions, the bilinear stencil and their temporaries
+    if sc.initial.type == "file":
+        setup += nodes * 16  # the file's array and its f64 copy
+    parts["set-up"] = setup
+    steps, subs = sc.n_steps, sc.substeps
+    rate, rate_what = measured_rate(precision, nodes, subs)
+    available, what = available_memory()
+    return Budget(where=sc.source_file or sc.name, parts=parts, available=available, available_what=what,
+                  node_updates=float(B) * nodes * steps * subs, steps=steps, substeps=subs, nodes=nodes,
+                  members=B, precision=precision, rate=rate, rate_what=rate_what)
+
+
+def available_memory() -> tuple[int | None, str]:
+    """Bytes this process may still allocate: the machine's available memory,
+    or the cgroup's limit less its use where that is smaller."""
+    best, what = None, "this machine"
+    try:
+        with open("/proc/meminfo") as f:
+            for line in f:
+                if line.startswith("MemAvailable:"):
+                    best = int(line.split()[1]) * 1024
+                    break
+    except OSError:
+        pass
+    for limit_file, use_file in (("/sys/fs/cgroup/memory.max", "/sys/fs/cgroup/memory.current"),
+                                 ("/sys/fs/cgroup/memory/memory.limit_in_bytes",
+                                  "/sys/fs/cgroup/memory/memory.usage_in_bytes")):
+        try:
+            limit = Path(limit_file).read_text().strip()
+            use = int(Path(use_file).read_text().strip())
+        except (OSError, ValueError):
+            continue
+        if limit.isdigit() and int(limit) < 2 ** 60:
+            left = int(limit) - use
+            if best is None or left < best:
+                best, what = max(left, 0), "this process's memory limit (cgroup)"
+        break
+    if best is not None and what == "this machine":
+        what = "this machine (available memory)"
+    return best, what
+
+
+def measured_rate(precision: str, nodes: int, substeps: int) -> tuple[float, str]:
+    """Node-updates/s: the stencil rate `taichi-mas bench` measured on this CPU
+    (benchmarks/results.json, the grid size nearest this one), else a stated default."""
+    from .runtime import _device_name
+
+    try:
+        rows = json.loads(RESULTS.read_text())
+    except (OSError, ValueError):
+        rows = []
+    env = next((r for r in rows if r.get("row") == "environment"), {})
+    here = _device_name("x64")
+    if env.get("device") == here:
+        cand = [r for r in rows if r.get("row") == "stencil" and r.get("precision") == precision
+                and r.get("n_sub") == 1 and r.get("fast_nodes_per_s")]
+        if cand:
+            best = min(cand, key=lambda r: abs(math.log(r["n"] ** 2 / max(nodes, 1))))
+            return best["fast_nodes_per_s"], f"measured by taichi-mas bench on this CPU at {best['n']}^2"
+    return DEFAULT_RATE[precision], "a default; `taichi-mas bench` measures this machine's rate"
+
+
+def _size(n: float) -> str:
+    for unit, k in (("TiB", 2 ** 40), ("GiB", 2 ** 30), ("MiB", 2 ** 20), ("KiB", 2 ** 10)):
+        if n >= k:
+            return f"{n / k:.3g} {unit}"
+    return f"{int(n)} B"
+
+
+def _duration(s: float) -> str:
+    if s < 120:
+        return f"{s:.3g} s"
+    if s < 7200:
+        return f"{s / 60:.3g} min"
+    if s < 2 * 86400:
+        return f"{s / 3600:.3g} h"
+    return f"{s / 86400:.3g} days"
+
+
+__all__ = ["Budget", "BudgetError", "estimate", "available_memory", "measured_rate", "PROCESS_BYTES"]

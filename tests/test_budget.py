@@ -1,0 +1,75 @@
+"""The budget: what `check` prints and `run` refuses on, against what a run really allocates."""
+
+import subprocess
+import sys
+import warnings
+
+import numpy as np
+import pytest
+import taichi as ti
+
+from taichi_mas import budget, config
+from taichi_mas.budget import BudgetError, estimate
+from taichi_mas.simulation import Simulation
+
+PAPER = "configs/paper_icma05.toml"
+FIELD = "configs/field_4096.toml"
+
+
+def field_bytes(*objs):
+    return sum(f.dtype.to_string() in ("f64", "i64") and 8 * int(np.prod(f.shape)) or 4 * int(np.prod(f.shape))
+               for o in objs for f in vars(o).values() if isinstance(f, ti.Field))
+
+
+def test_fields_part_is_what_the_simulation_allocates():
+    sc = config.load(PAPER, ["voronoi.model=gabriel", "robots.layout=random", "robots.count=9"])
+    sim = Simulation(sc)
+    assert estimate(sc, "f64", render=False).parts["fields"] == field_bytes(sim.st)
+
+
+def test_tiles_and_rings_parts_are_near_the_allocation():
+    # the Lloyd step's tiles and the blocking rings are sized by formulas of
+    # their own modules; the estimate must stay within a quarter of them
+    from taichi_mas import binning, stencil
+
+    sc = config.load(PAPER, ["grid.nx=1100", "grid.ny=1000", "sensors.nx=300", "sensors.ny=300",
+                             "robots.layout=random", "robots.count=64", "time.T=0.002", "render.snapshots=[]"])
+    sim = Simulation(sc)
+    sim.advance(1)
+    b = estimate(sc, "f64", render=False)
+    got_tiles = field_bytes(binning._BINNERS[sim.st], binning._BINNERS[sim.st].cs)
+    assert sim.engine == "parallel" and sc.substeps > 1
+    assert 0.75 < b.parts["tiles"] / got_tiles < 1.25, (b.parts["tiles"], got_tiles)
+    got_rings = field_bytes(stencil._BLOCKING[sim.st])
+    assert 0.75 < b.parts["blocking rings"] / got_rings < 1.33, (b.parts["blocking rings"], got_rings)
+
+
+def test_a_run_that_cannot_fit_is_refused_with_need_limit_and_fix(monkeypatch):
+    monkeypatch.setattr(budget, "available_memory", lambda: (2 ** 30, "this machine (available memory)"))
+    sc = config.load(FIELD, ["grid.nx=16000", "grid.ny=16000", "time.T=1e-6", "render.snapshots=[]"])
+    with pytest.raises(BudgetError) as e:
+        Simulation(sc)  # before any field: the library refuses too, not only the command line
+    msg = str(e.value)
+    assert msg.startswith(f"{FIELD}: this run needs about ") and "fields 3.8" in msg
+    assert "this machine (available memory) has 1 GiB" in msg and "coarser grid" in msg
+
+
+def test_a_very_long_run_is_started_with_a_warning():
+    from taichi_mas.cli import _budget
+
+    sc = config.load(FIELD, ["grid.nx=4096", "grid.ny=4096", "time.T=1.0"])  # 1e6 steps of 16.8M nodes
+    with warnings.catch_warnings(record=True) as w:
+        warnings.simplefilter("always")
+        _budget([sc], "f32", render=False)
+    assert len(w) == 1 and "estimated to take about" in str(w[0].message) and "node-updates" in str(w[0].message)
+    with warnings.catch_warnings(record=True) as w:
+        warnings.simplefilter("always")
+        _budget([config.load(PAPER)], "f64", render=True)
+    assert not w
+
+
+def test_check_refuses_an_impossible_grid_fast():
+    r = subprocess.run([sys.executable, "-m", "taichi_mas.cli", "check", PAPER, "--set", "grid.nx=100000",
+                        "--set", "grid.ny=100000"], capture_output=True, text=True, timeout=5)
+    assert r.returncode == 2 and "Traceback" not in r.stderr
+    assert "the field alone needs 149 GB of memory in f64" in r.stderr

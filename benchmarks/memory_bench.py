@@ -2,7 +2,7 @@
 
 Each size runs `taichi-mas run configs/field_4096.toml` (one step, f32, no
 render, no snapshots) in a fresh process and reads that process's own peak
-RSS (getrusage). Rows: the fields' bytes (2 time levels x 4 bytes a node),
+RSS (VmHWM). Rows: the fields' bytes (2 time levels x 4 bytes a node),
 the budget's estimate (taichi_mas.budget), peak RSS, peak / fields, and the
 growth over the smallest size divided by the growth of the fields (how much
 more than its fields a larger grid costs).
@@ -20,8 +20,12 @@ from pathlib import Path
 
 ROOT = Path(__file__).resolve().parent.parent
 CONFIG = ROOT / "configs" / "field_4096.toml"
-CODE = ("import resource, sys; from taichi_mas.cli import main; rc = main(sys.argv[1:]); "
-        "print('peak_kib', resource.getrusage(resource.RUSAGE_SELF).ru_maxrss); sys.exit(rc)")
+# VmHWM, the peak RSS of this process's own memory map: getrusage's ru_maxrss
+# keeps the high-water mark of the process it was forked from across exec, so
+# under `taichi-mas bench` (GBs resident) it reported the parent's peak
+CODE = ("import sys; from taichi_mas.cli import main; rc = main(sys.argv[1:]); "
+        "print('peak_kib', next(l.split()[1] for l in open('/proc/self/status') if l.startswith('VmHWM:'))); "
+        "sys.exit(rc)")
 
 
 def measure_memory(n: int, precision: str = "f32") -> dict:

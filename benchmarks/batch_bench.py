@@ -29,8 +29,10 @@ import sys
 import time
 from pathlib import Path
 
+from taichi_mas.configs import path as config_path
+
 ROOT = Path(__file__).resolve().parent.parent
-PAPER = ROOT / "configs" / "paper_icma05.toml"
+PAPER = config_path("paper_icma05.toml")
 MEMBER_STEPS = 2_048_000
 REPEAT_STEPS = 600_000  # batches up to this many member-steps are timed best of 3
 MAX_ONE_BY_ONE = 16
@@ -132,7 +134,7 @@ def main(argv=None) -> int:
     print(HEADER, flush=True)
     t0 = time.perf_counter()
     rows = measure_batch(args.B, args.arch, quiet=False)
-    meta = {"benchmark": "batch_vs_one_by_one", "scenario": str(PAPER.relative_to(ROOT)),
+    meta = {"benchmark": "batch_vs_one_by_one", "scenario": PAPER.name,
             "member_steps_cap": MEMBER_STEPS, "repeat_steps": REPEAT_STEPS, "max_one_by_one": MAX_ONE_BY_ONE, "arch": rt.arch,
             "device": rt.device, "precision": rt.precision, "versions": runtime.versions(),
             "machine": platform.machine(), "total_s": time.perf_counter() - t0, "results": rows}

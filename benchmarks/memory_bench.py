@@ -18,8 +18,9 @@ import subprocess
 import sys
 from pathlib import Path
 
-ROOT = Path(__file__).resolve().parent.parent
-CONFIG = ROOT / "configs" / "field_4096.toml"
+from taichi_mas.configs import path as config_path
+
+CONFIG = config_path("field_4096.toml")
 # VmHWM, the peak RSS of this process's own memory map: getrusage's ru_maxrss
 # keeps the high-water mark of the process it was forked from across exec, so
 # under `taichi-mas bench` (GBs resident) it reported the parent's peak

@@ -15,7 +15,8 @@ from pathlib import Path
 
 import numpy as np
 
-ROOT = Path(__file__).resolve().parent.parent
+from taichi_mas.configs import path as config_path
+
 
 
 def measure_render(sizes=((512, 256), (1024, 512)), passes: int = 5) -> list[dict]:
@@ -32,7 +33,7 @@ def measure_render(sizes=((512, 256), (1024, 512)), passes: int = 5) -> list[dic
         runtime.current()
     except RuntimeError:
         runtime.init("cpu", "f64")
-    sc = config.load(ROOT / "configs" / "paper_icma05.toml")
+    sc = config.load(config_path("paper_icma05.toml"))
     with tempfile.TemporaryDirectory() as d:
         run_scenario(sc, d, quiet=True, render=False)
         snap = dict(np.load(Path(d) / "snapshots.npz"))

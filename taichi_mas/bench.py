@@ -34,13 +34,8 @@ import tempfile
 import time
 from pathlib import Path
 
-ROOT = Path(__file__).resolve().parent.parent
-BENCH_DIR = ROOT / "benchmarks"
+from .configs import path as config_path
 
-
-def _scripts():
-    if str(BENCH_DIR) not in sys.path:
-        sys.path.insert(0, str(BENCH_DIR))
 
 
 def environment() -> dict:
@@ -58,7 +53,7 @@ def measure_paper(repeats: int = 7) -> dict:
     from . import config, reference
     from .simulation import Simulation
 
-    sc = config.load(ROOT / "configs" / "paper_icma05.toml")
+    sc = config.load(config_path("paper_icma05.toml"))
     sim = Simulation(sc)
     sim.run()  # compiles
     best = float("inf")
@@ -77,7 +72,7 @@ def measure_paper(repeats: int = 7) -> dict:
 
 def measure_startup() -> dict:
     """Wall time of `taichi-mas run` on the paper config, with an empty and a warm offline cache."""
-    exe = [sys.executable, "-m", "taichi_mas.cli", "run", str(ROOT / "configs" / "paper_icma05.toml"),
+    exe = [sys.executable, "-m", "taichi_mas.cli", "run", str(config_path("paper_icma05.toml")),
            "--no-render", "--quiet"]
     out = {}
     with tempfile.TemporaryDirectory() as cache, tempfile.TemporaryDirectory() as od:
@@ -97,7 +92,7 @@ def measure_control_step(n_steps: int = 10, config_name: str = "large_4096.toml"
     from . import config
     from .simulation import Simulation
 
-    sc = config.load(ROOT / "configs" / config_name, ["robots.t_react=0", f"run.fuse_substeps={fuse_substeps}"])
+    sc = config.load(config_path(config_name), ["robots.t_react=0", f"run.fuse_substeps={fuse_substeps}"])
     t0 = time.perf_counter()
     sim = Simulation(sc)
     sim.advance(1)  # compile + the first cell update
@@ -128,8 +123,7 @@ def measure_fast_math(arch: str | None, quick: bool) -> dict:
     paper run, a stencil pass and a Lloyd step with Taichi's fast-math off
     and on, in this run, alternating off, on, off, on (each a fresh Taichi
     runtime, compiled apart) and keeping the best of each."""
-    import lloyd_bench
-    import stencil_bench
+    from .benchmarks import lloyd_bench, stencil_bench
 
     n, side = (1024, 512) if quick else (4096, 2048)
     best: dict = {}
@@ -152,7 +146,6 @@ def measure_fast_math(arch: str | None, quick: bool) -> dict:
 
 
 def run(quick: bool, arch: str | None, log=print) -> list[dict]:
-    _scripts()
     rows = []
 
     def add(r):
@@ -164,7 +157,7 @@ def run(quick: bool, arch: str | None, log=print) -> list[dict]:
     log(f"# taichi-mas bench on {env['device']} ({env['arch']}), taichi {env['versions']['taichi']}")
     add(measure_paper())
     add(measure_startup())
-    import stencil_bench
+    from .benchmarks import stencil_bench
 
     sizes = (256, 1024) if quick else (256, 1024, 2048, 4096, 8192)
     for prec in ("f32", "f64"):
@@ -175,7 +168,7 @@ def run(quick: bool, arch: str | None, log=print) -> list[dict]:
             for n_sub in ((1,) if quick or n < 1024 else (1, 4, 16)):
                 r = stencil_bench.measure_stencil(n, prec, n_sub, rounds=3 if quick else 9, arch=arch)
                 add({"row": "stencil", **r})
-    import lloyd_bench
+    from .benchmarks import lloyd_bench
 
     _init("f32", arch)
     side = 512 if quick else 2048
@@ -187,19 +180,19 @@ def run(quick: bool, arch: str | None, log=print) -> list[dict]:
         _init("f32", arch)
         add(measure_control_step(fuse_substeps=1))
         add(measure_control_step(fuse_substeps=8))
-    import render_bench
+    from .benchmarks import render_bench
 
     _init("f64", arch)
     for r in render_bench.measure_render():
         add({"row": "render", **r})
-    import batch_bench
+    from .benchmarks import batch_bench
 
     _init("f64", arch)
     for r in batch_bench.measure_batch((1, 16) if quick else (1, 16, 256, 4096), arch=arch):
         add({"row": "batch", **r})
     add(measure_fast_math(arch, quick))
     if arch in (None, "cpu"):
-        import memory_bench
+        from .benchmarks import memory_bench
 
         for r in memory_bench.measure_all((31, 2048) if quick else (31, 2048, 8192)):
             add({"row": "memory", **r})

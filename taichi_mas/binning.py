@@ -1178,15 +1178,19 @@ class Binner:
         return self.owner is not None and self.owner() is owner
 
 
-_BINNERS: "weakref.WeakKeyDictionary" = weakref.WeakKeyDictionary()
+def _binners() -> "weakref.WeakKeyDictionary":
+    """State -> its Binner, for this Taichi runtime (runtime.cache)."""
+    from .runtime import cache
+
+    return cache("binners", weakref.WeakKeyDictionary)
 
 
 def binner(st) -> Binner:
     """The Binner of st, re-reading the sensor layout when a new Simulation
     owns st (a State is shared by every Simulation of its shape)."""
-    bn = _BINNERS.get(st)
+    bn = _binners().get(st)
     if bn is None:
-        bn = _BINNERS[st] = Binner(st)
+        bn = _binners()[st] = Binner(st)
     elif not bn.current_for(st):
         bn.refresh(st)
     return bn

@@ -34,7 +34,9 @@ PROCESS_BYTES = {"fused": 160 * 2 ** 20, "parallel": 240 * 2 ** 20}
 RENDER_PROCESS_BYTES = 100 * 2 ** 20
 DEFAULT_RATE = {"f32": 1.0e9, "f64": 0.5e9}
 LONG_RUN_S = 600.0  # a run estimated to take longer is started with a warning
-RESULTS = Path(__file__).resolve().parent.parent / "benchmarks" / "results.json"
+RESULTS = Path(__file__).resolve().parent.parent / "benchmarks" / "results.json"  # a checkout's
+if not RESULTS.exists():  # an installed wheel's copy
+    RESULTS = Path(__file__).resolve().parent / "benchmarks" / "results.json"
 
 
 class BudgetError(ConfigError):

@@ -11,7 +11,13 @@ from pathlib import Path
 from . import config as cfg
 from . import runtime
 
-PAPER_CONFIG = Path(__file__).resolve().parent.parent / "configs" / "paper_icma05.toml"
+def _paper_config() -> Path:
+    from .configs import path
+
+    return path("paper_icma05.toml")
+
+
+PAPER_CONFIG = _paper_config()
 
 
 class OutputError(ValueError):
@@ -76,7 +82,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--precision", choices=("f32", "f64"), default="f64", help="of the run to budget (default f64)")
 
     p = sub.add_parser("paper", help="reproduce the paper: four runs (cvt, uniform, uncontrolled, cvt without the obstacle), figures, report.md")
-    p.add_argument("--config", default=str(PAPER_CONFIG))
+    p.add_argument("--config", default=None, help="the paper config (default: the shipped configs/paper_icma05.toml)")
     p.add_argument("--out", default="renders/paper_icma05")
     p.add_argument("--no-render", action="store_true", help="skip the animation and figures")
     p.add_argument("--calibrate", action="store_true",
@@ -189,7 +195,14 @@ def _dispatch(args) -> int:
     if args.cmd == "paper":
         from .paper import reproduce
 
+        from .paper import check_paper_config
+
+        if args.config is None:
+            from .runner import shown_path
+
+            args.config = shown_path(PAPER_CONFIG)
         sc = cfg.load(args.config, args.overrides)
+        check_paper_config(sc, args.overrides)
         _budget([sc], args.precision, render=not args.no_render)
         if not args.calibrate:  # which writes nothing
             prepare_out(args.out)

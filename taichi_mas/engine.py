@@ -1,19 +1,21 @@
 """The time step as kernels: one step of docs/model.md §11 for every member.
 
-Two drivers share the per-item functions of :mod:`diffusion`, :mod:`cells`
-and :mod:`motion`:
+The kernels of both drivers (taichi_mas/drivers/) live here and share the
+per-item functions of :mod:`diffusion`, :mod:`cells` and :mod:`motion`:
 
 - ``advance_fused``: one kernel advances many control steps; its only
-  parallel loop is over batch members, and each member runs serially inside.
-  Small grids are launch-bound (a parallel loop over a 31 x 31 grid costs
-  about 150 us to wake the thread pool), so this is what they, and batches of
-  them, use.
+  parallel loop is over batch members, and each member runs serially inside
+  (:func:`advance_member` is the order of a step). Small grids are
+  launch-bound, so this is what they, and batches of them, use.
 - the ``*_parallel`` kernels: one step as a handful of launches, each parallel
-  over (member, row), (member, sensor) or (member, robot). Large grids use it.
+  over (member, row), (member, sensor) or (member, robot), called in order by
+  drivers/parallel.py. Large grids use them.
 
-Both produce the same numbers: the order of every floating-point sum is fixed
-(serial per row or per sensor block), except the f64 atomics into cell
-accumulators, whose order can differ between the parallel and the fused path.
+The two drivers agree to round-off, not bit for bit (tests/test_field.py:
+1e-15 on the field): their sums run in different orders (serial per member in
+the fused driver; per sensor block, tile and band in the parallel one). Each
+driver alone repeats its numbers run to run, except where a tile's robot list
+outgrows binning.TILE_SLOTS and its extra robots' sums go through f64 atomics.
 """
 
 

@@ -19,11 +19,36 @@ from pathlib import Path
 import numpy as np
 
 from . import engine
-from .config import Scenario
+from .config import ConfigError, Scenario
 from .metrics import write_json
 from .runner import run_scenario, shown_path
 
 TARGET_FINAL_OVER_PEAK = 0.34  # paper Sec. V, Fig. 8
+PAPER_T = 5.0  # the paper's runs end at t = 5 s, and its claims are about 1..5 s
+
+
+def check_paper_config(sc: Scenario, overrides=()) -> None:
+    """The report compares with the paper's Sec. V: the runs must cover its
+    times, its source, its robots 3 and 4 and its obstacle."""
+    from .config import _override_at_fault
+
+    def refuse(msg, keys):
+        item = _override_at_fault(keys, overrides)
+        where = f"{sc.source_file} --set {item}" if item else sc.source_file or sc.name
+        raise ConfigError(f"{where}: {msg}; `taichi-mas run` runs any config", key=keys)
+
+    if sc.time.T < PAPER_T:
+        refuse(f"time.T = {sc.time.T:g} s is shorter than the paper's {PAPER_T:g} s, which the report's claims "
+               f"(t = 1 to 5 s) need", ("time.T",))
+    if not sc.robots.t_react < 1.0:
+        refuse(f"robots.t_react = {sc.robots.t_react:g} s: the report's claims follow the robots from t = 1 s on, "
+               "so they must act before", ("robots.t_react",))
+    if sc.sensors.layout == "none":
+        refuse("the report's claims are about the sensors' readings: set sensors.layout", ("sensors.layout",))
+    if not sc.sources or sc.n_robots < 4 or not sc.obstacles:
+        refuse(f"the report's claims are about a source, robots 3 and 4 and an obstacle: this config has "
+               f"{len(sc.sources)} source(s), {sc.n_robots} robot(s), {len(sc.obstacles)} obstacle(s)",
+               ("sources", "robots.positions", "robots.count", "robots.layout", "obstacles"))
 
 
 def _mode(sc: Scenario, mode: str) -> Scenario:

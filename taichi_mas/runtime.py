@@ -36,6 +36,18 @@ class Runtime:
 
 
 _current: Runtime | None = None
+_CACHES: dict[str, object] = {}  # name -> a cache of objects holding Taichi fields (see cache)
+
+
+def cache(name: str, factory=dict):
+    """The cache `name` of objects that hold Taichi fields (States, binners,
+    renderers), made by factory() on first use. Every re-initialisation of
+    Taichi frees all fields, so init clears every cache: the one place that
+    does, instead of each module watching the runtime."""
+    c = _CACHES.get(name)
+    if c is None:
+        c = _CACHES[name] = factory()
+    return c
 
 
 def current() -> Runtime:
@@ -100,12 +112,8 @@ def init(arch: str | None = None, precision: str = "f64", seed: int = 0,
 
     if _current is not None:
         ti.reset()
-        sim = sys.modules.get("taichi_mas.simulation")
-        if sim is not None:
-            sim._STATE_CACHE.clear()  # their fields died with the reset
-        binning = sys.modules.get("taichi_mas.binning")
-        if binning is not None:
-            binning._BINNERS.clear()
+        for c in _CACHES.values():
+            c.clear()  # their fields died with the reset
     fp = ti.f64 if precision == "f64" else ti.f32
     # cfg_optimization: Taichi's own control-flow-graph passes (store forwarding,
     # dead stores) before LLVM's, which does the same again. Off, the fused

@@ -9,6 +9,7 @@ NaN check, snapshots, frames) do everything else.
 
 from __future__ import annotations
 
+import hashlib
 import math
 import time
 from dataclasses import dataclass
@@ -16,10 +17,11 @@ from dataclasses import dataclass
 import numpy as np
 import taichi as ti
 
-from . import binning, engine, stencil
+from . import drivers, engine
 from . import params as I
 from .config import ConfigError, Scenario
 from .layouts import sensor_positions
+from .runtime import cache as runtime_cache
 from .runtime import current, real_dtype
 
 SENSOR_BLOCK = 256
@@ -54,7 +56,8 @@ class Shape:
 
 # Fields are compiled into kernels, so a new set of fields means new
 # compilation; batches of the same shape reuse one set per process.
-_STATE_CACHE: dict[Shape, "State"] = {}
+def _states() -> dict:
+    return runtime_cache("states")
 
 
 class State:
@@ -131,29 +134,50 @@ class State:
 
     @classmethod
     def get(cls, sh: Shape) -> "State":
-        st = _STATE_CACHE.get(sh)
+        st = _states().get(sh)
         if st is None:
-            st = _STATE_CACHE[sh] = cls(sh)
+            st = _states()[sh] = cls(sh)
         return st
 
 
-def batch_shape(scenarios: list[Scenario], chunk_rows: int) -> Shape:
+# What the members of one batch must share, with the key a message names:
+# what sizes the fields, and the run settings a batch takes from its first
+# member. The one rule, for Simulation and for the sweep's grouping.
+BATCH_RULE = {
+    "grid.nx/ny": lambda s: (s.grid.nx, s.grid.ny),
+    "time.dt": lambda s: s.time.dt,
+    "time.T": lambda s: s.time.T,
+    "substeps (time.substeps, or k, dt and the grid through the stability bound)": lambda s: s.substeps,
+    "control.period": lambda s: s.control.period,
+    "the sensor layout (sensors.*)": lambda s: hashlib.sha1(sensor_positions(s).tobytes()).hexdigest(),
+    "the robot count": lambda s: s.n_robots,
+    "voronoi.model": lambda s: s.voronoi.model,
+    "voronoi.max_overlap": lambda s: s.voronoi.max_overlap,
+    "voronoi.max_neighbours": lambda s: s.voronoi.max_neighbours,
+    "run.engine": lambda s: s.run.engine,
+    "run.chunk_steps": lambda s: s.run.chunk_steps,
+    "run.fuse_substeps": lambda s: s.run.fuse_substeps,
+}
+
+
+def batch_key(sc: Scenario) -> tuple:
+    """Equal for two scenarios exactly when they can share a batch."""
+    return tuple(f(sc) for f in BATCH_RULE.values())
+
+
+def check_batch(scenarios: list[Scenario]) -> None:
     base = scenarios[0]
-    fixed = {
-        "grid.nx/ny": lambda s: (s.grid.nx, s.grid.ny),
-        "time.dt": lambda s: s.time.dt,
-        "time.T": lambda s: s.time.T,
-        "substeps (time.substeps, or k, dt and the grid through the stability bound)": lambda s: s.substeps,
-        "control.period": lambda s: s.control.period,
-        "the sensor layout (sensors.*)": lambda s: sensor_positions(s).tobytes(),
-        "the robot count": lambda s: s.n_robots,
-        "voronoi.model": lambda s: s.voronoi.model,
-    }
-    for key, f in fixed.items():
+    for key, f in BATCH_RULE.items():
+        want = f(base)
         for s in scenarios[1:]:
-            if f(s) != f(base):
+            if f(s) != want:
                 raise ConfigError(f"members of one batch must share {key}: {base.name!r} and {s.name!r} differ "
                                   "(a sweep groups such members into separate batches)")
+
+
+def batch_shape(scenarios: list[Scenario], chunk_rows: int) -> Shape:
+    check_batch(scenarios)
+    base = scenarios[0]
     return Shape(
         B=len(scenarios), nx=base.grid.nx, ny=base.grid.ny,
         n_sensors=len(sensor_positions(base)), n_robots=base.n_robots,
@@ -269,7 +293,7 @@ class Simulation:
                  chunk_steps=self.chunk_steps).refuse_if_too_big()  # before any field is allocated
         self.shape = batch_shape(self.scenarios, self.chunk_steps)
         self._st = State.get(self.shape)
-        self._st.fuse_substeps = base.run.fuse_substeps
+        self.driver = drivers.make(name, self)
         self.sensor_positions = sensor_positions(base)
         self.compile_time_s = 0.0
         self._compiled = False
@@ -358,10 +382,7 @@ class Simulation:
             m = min(n_steps, self.chunk_steps)
             last = observe_last and m == n_steps
             t0 = time.perf_counter()
-            if self.engine == "fused":
-                engine.advance_fused(self.st, self.n, m, self.parity, int(last), self.shape.B == 1)
-            else:
-                self._advance_parallel(m, last)
+            self.driver.advance(self.n, m, self.parity, last)
             rows = np.empty((self.shape.B, m + int(last), self.st.series.shape[2]))
             engine.copy_rows(self.st, rows, m + int(last))
             self.wall_time_s += time.perf_counter() - t0
@@ -381,12 +402,7 @@ class Simulation:
         if not self._compiled:
             self._warm_up()
         st = self.st
-        if self.engine == "fused":
-            engine.advance_fused(st, self.n, 0, self.parity, 1, self.shape.B == 1)
-        else:
-            engine.read_parallel(st, self.n, self.parity)
-            binning.update_cells(st, self.n)
-            engine.record_parallel(st, self.n, self.parity, 0)
+        self.driver.observe(self.n, self.parity)
         rows = np.empty((self.shape.B, 1, st.series.shape[2]))
         engine.copy_rows(st, rows, 1)
         return rows[:, 0]
@@ -398,43 +414,15 @@ class Simulation:
         self.st.pos.from_numpy(full)
 
     def _warm_up(self):
-        """Compile the kernels with calls that change no state that a step keeps.
-
-        Step -1 is before any reaction step, so no robot moves or releases;
-        the substep writes only the scratch parity of rho, which the next
-        substep overwrites.
-        """
+        """Compile the kernels (the driver's and the row copy) with calls that
+        change no state that a step keeps."""
         t0 = time.perf_counter()
-        st, p = self.st, self.parity
-        if self.engine == "fused":
-            engine.advance_fused(st, 0, 0, p, 0, self.shape.B == 1)
-        else:
-            engine.read_parallel(st, -1, p)
-            binning.warm_up(st)
-            engine.record_parallel(st, -1, p, 0)
-            engine.substep_parallel(st, p, 0.0)
-            engine.robots_parallel(st, -1, 0)
+        st = self.st
+        self.driver.warm_up(self.parity)
         engine.copy_rows(st, np.empty((self.shape.B, 1, st.series.shape[2])), 0)
         ti.sync()
         self.compile_time_s = time.perf_counter() - t0
         self._compiled = True
-
-    def _advance_parallel(self, m: int, observe_last: bool):
-        st, s = self.st, self.shape.substeps
-        dt = self.scenarios[0].time.dt
-        dt_s = dt / s
-        for k in range(m + int(observe_last)):
-            n = self.n + k
-            engine.read_parallel(st, n, self.parity_at(k))
-            binning.update_cells(st, n)
-            engine.record_parallel(st, n, self.parity_at(k), k)
-            if k == m:
-                break
-            stencil.advance_field(st, self.parity_at(k), n * dt, s, dt_s)
-            engine.robots_parallel(st, n, k)
-
-    def parity_at(self, k: int) -> int:
-        return (self.parity + k * self.shape.substeps) % 2
 
     def _check_overflow(self):
         if not self.shape.gabriel:

@@ -499,7 +499,11 @@ def fused_pass(st: ti.template(), bl: ti.template(), src: ti.i32, dst: ti.i32, k
             sweep_strip(st, bl, it // engine.SPREAD, src, dst, k, in_place)
 
 
-_BLOCKING: "weakref.WeakKeyDictionary" = weakref.WeakKeyDictionary()
+def _blockings() -> "weakref.WeakKeyDictionary":
+    """State -> its Blocking scratch, for this Taichi runtime (runtime.cache)."""
+    from .runtime import cache
+
+    return cache("blocking", weakref.WeakKeyDictionary)
 
 
 def default_strip_rows(nx: int) -> int:
@@ -514,9 +518,9 @@ def blocking_for(st, strip_rows: int | None = None) -> Blocking:
     rows = strip_rows or default_strip_rows(st.nx)
     if rows < 1:
         raise ValueError(f"strip_rows = {rows} must be >= 1")
-    bl = _BLOCKING.get(st)
+    bl = _blockings().get(st)
     if bl is None or bl.strip != rows:
-        bl = _BLOCKING[st] = Blocking(st, rows)
+        bl = _blockings()[st] = Blocking(st, rows)
     return bl
 
 
@@ -561,11 +565,12 @@ def advance_blocked(st, p: int, t0: float, n_sub: int, dt_s: float, max_fused: i
 
 
 def advance_field(st, p: int, t0: float, n_sub: int, dt_s: float, max_fused: int | None = None,
-                  strip_rows: int | None = None) -> None:
+                  strip_rows: int | None = None, fuse_substeps: int = 1) -> None:
     """Advance rho by n_sub substeps from parity p at time t0 (see the module doc).
 
-    max_fused: substeps per pass; None takes the scenario's run.fuse_substeps
-    (default 1, one substep per pass) where blocking can pay (:func:`blocking_pays`).
+    max_fused: substeps per pass; None takes fuse_substeps (the scenario's
+    run.fuse_substeps; 1, one substep per pass) where blocking can pay
+    (:func:`blocking_pays`).
     strip_rows: rows per strip of a fused pass (None: :func:`default_strip_rows`).
     With Taichi's bounds checks on, the plain path (the flat row view would
     trip them).
@@ -574,11 +579,8 @@ def advance_field(st, p: int, t0: float, n_sub: int, dt_s: float, max_fused: int
         for sub in range(n_sub):
             engine.substep_parallel(st, (p + sub) % 2, t0 + sub * dt_s)
         return
-    if max_fused is None:
-        # run.fuse_substeps (Simulation sets st.fuse_substeps); blocking only
-        # where it can pay at all
-        want = getattr(st, "fuse_substeps", 1)
-        max_fused = min(want, K_MAX) if want > 1 and blocking_pays(st, n_sub) else 1
+    if max_fused is None:  # blocking only where it can pay at all
+        max_fused = min(fuse_substeps, K_MAX) if fuse_substeps > 1 and blocking_pays(st, n_sub) else 1
     if max_fused > 1 and n_sub > 1:
         advance_blocked(st, p, t0, n_sub, dt_s, max_fused, strip_rows)
         return

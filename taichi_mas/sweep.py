@@ -43,7 +43,6 @@ from __future__ import annotations
 
 import csv
 import difflib
-import hashlib
 import itertools
 import json
 import logging
@@ -310,14 +309,10 @@ def _literal(v) -> str:
 # --- batches ------------------------------------------------------------------
 
 def batch_key(sc: cfg.Scenario) -> tuple:
-    """What members of one batch must share: simulation.batch_shape's keys,
-    plus the run settings and storage bounds that the first member fixes."""
-    from .layouts import sensor_positions
+    """What members of one batch must share: simulation.BATCH_RULE."""
+    from .simulation import batch_key as key
 
-    sensors = hashlib.sha1(sensor_positions(sc).tobytes()).hexdigest()
-    return (sc.grid.nx, sc.grid.ny, sc.time.dt, sc.time.T, sc.substeps, sc.control.period, sensors,
-            sc.n_robots, sc.voronoi.model, sc.voronoi.max_overlap, sc.voronoi.max_neighbours,
-            sc.run.engine, sc.run.chunk_steps)
+    return key(sc)
 
 
 def member_bytes(sc: cfg.Scenario) -> int:

@@ -17,10 +17,8 @@ def taichi_f64():
 @pytest.fixture
 def f32():
     """Switch to f32 for one test, back to f64 after."""
-    from taichi_mas import runtime, simulation
+    from taichi_mas import runtime
 
-    simulation._STATE_CACHE.clear()
-    runtime.init("cpu", "f32")
+    runtime.init("cpu", "f32")  # a new runtime: every cache of fields is cleared
     yield
-    simulation._STATE_CACHE.clear()
     runtime.init("cpu", "f64")

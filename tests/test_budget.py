@@ -37,10 +37,11 @@ def test_tiles_and_rings_parts_are_near_the_allocation():
     sim = Simulation(sc)
     sim.advance(1)
     b = estimate(sc, "f64", render=False)
-    got_tiles = field_bytes(binning._BINNERS[sim.st], binning._BINNERS[sim.st].cs)
+    bn = binning.binner(sim.st)
+    got_tiles = field_bytes(bn, bn.cs)
     assert sim.engine == "parallel" and sc.substeps > 1
     assert 0.75 < b.parts["tiles"] / got_tiles < 1.25, (b.parts["tiles"], got_tiles)
-    got_rings = field_bytes(stencil._BLOCKING[sim.st])
+    got_rings = field_bytes(stencil.blocking_for(sim.st))
     assert 0.75 < b.parts["blocking rings"] / got_rings < 1.33, (b.parts["blocking rings"], got_rings)
 
 

@@ -35,7 +35,7 @@ STRIP = 8  # rows per strip in the tests: halos (up to 16 rows) then span severa
 EPS = {"f64": 2.0 ** -52, "f32": 2.0 ** -23}
 
 
-def plain_advance(st, p, t0, n_sub, dt_s):
+def plain_advance(st, p, t0, n_sub, dt_s, **_):  # one substep per pass whatever run.fuse_substeps says
     for sub in range(n_sub):
         engine.substep_parallel(st, (p + sub) % 2, t0 + sub * dt_s)
 

@@ -958,24 +958,16 @@ def robot_radius_px(lay: Layout, n_robots: int) -> float:
     return base if n_robots <= 16 else max(2.5 * lay.ui, base * math.sqrt(16 / n_robots))
 
 
-_RENDERERS: dict = {}
-
-
 def get_renderer(width: int, height: int, nvx: int, nvy: int) -> Renderer:
-    """One Renderer (and one compilation of its kernels) per frame and view size and Taichi runtime.
+    """One Renderer (and one compilation of its kernels) per frame and view size,
+    for this Taichi runtime (runtime.cache: a re-initialised Taichi frees every field)."""
+    from ..runtime import cache
 
-    A re-initialised Taichi (runtime.init with another precision) frees every field, so
-    renderers of an earlier runtime are dropped.
-    """
-    from taichi.lang import impl
-
-    live = impl.get_runtime()
-    for k in [k for k, (rt, _) in _RENDERERS.items() if rt is not live]:
-        del _RENDERERS[k]
+    renderers = cache("renderers")
     key = (width, height, nvx, nvy)
-    if key not in _RENDERERS:
-        _RENDERERS[key] = (live, Renderer(width, height, nvx, nvy))
-    return _RENDERERS[key][1]
+    if key not in renderers:
+        renderers[key] = Renderer(width, height, nvx, nvy)
+    return renderers[key]
 
 
 def view_size(nx: int, ny: int, max_view: int) -> tuple[int, int]:

@@ -1,0 +1,52 @@
+"""The parallel driver: one control step as a handful of launches, each
+parallel over (member, row), (member, sensor) or (member, robot). Large grids
+use it. The order of a step (docs/model.md §11):
+
+1. read the sensors (:func:`engine.read_parallel`);
+2. when due, the cells and centroids (:func:`binning.update_cells`);
+3. the release rates and the row of step n (:func:`engine.record_parallel`);
+4. the field's substeps with sources and actuators (:func:`stencil.advance_field`);
+5. the robots and obstacles (:func:`engine.robots_parallel`).
+"""
+
+from __future__ import annotations
+
+from .. import binning, engine, stencil
+
+
+class ParallelDriver:
+    name = "parallel"
+
+    def __init__(self, sim):
+        self.sim = sim
+        self.fuse_substeps = sim.scenarios[0].run.fuse_substeps  # shared by the batch (BATCH_RULE)
+
+    def warm_up(self, parity: int) -> None:
+        """Step -1 is before any reaction step, so no robot moves or releases;
+        the substep writes only the scratch parity of rho, which the next
+        substep overwrites."""
+        st = self.sim.st
+        engine.read_parallel(st, -1, parity)
+        binning.warm_up(st)
+        engine.record_parallel(st, -1, parity, 0)
+        engine.substep_parallel(st, parity, 0.0)
+        engine.robots_parallel(st, -1, 0)
+
+    def advance(self, n0: int, n_steps: int, parity: int, observe_last: bool) -> None:
+        sim = self.sim
+        st, s = sim.st, sim.shape.substeps
+        dt = sim.scenarios[0].time.dt
+        dt_s = dt / s
+        for k in range(n_steps + int(observe_last)):
+            n = n0 + k
+            p = (parity + k * s) % 2
+            engine.read_parallel(st, n, p)
+            binning.update_cells(st, n)
+            engine.record_parallel(st, n, p, k)
+            if k == n_steps:
+                break
+            stencil.advance_field(st, p, n * dt, s, dt_s, fuse_substeps=self.fuse_substeps)
+            engine.robots_parallel(st, n, k)
+
+    def observe(self, n: int, parity: int) -> None:
+        self.advance(n, 0, parity, True)

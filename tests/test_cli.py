@@ -67,7 +67,7 @@ def test_out_that_cannot_be_a_folder_is_refused_before_any_work(tmp_path, cmd, w
     f = tmp_path / "taken"
     f.write_text("not a folder")
     out = f if where == "file" else f / "sub"
-    target = {"run": [PAPER, *SHORT], "paper": ["--no-render", "--set", "time.T=0.01"],
+    target = {"run": [PAPER, *SHORT], "paper": ["--no-render"],
               "sweep": ["configs/sweep_showcase.toml", "--set", "time.T=0.01", "--quiet"]}[cmd]
     r = cli([cmd, *target, "--out", str(out)], timeout=60)
     assert r.returncode == 2, r.stderr[-2000:]

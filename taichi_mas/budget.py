@@ -7,8 +7,9 @@ copies and the process itself) and the work (node-updates), without building
 a sensor, a robot or a field: counts come from the config by arithmetic. The
 fields are sized by the same table that allocates them
 (:meth:`simulation.State.specs`). `check` prints it; `run`, `paper`, `sweep`
-and every :class:`simulation.Simulation` refuse a run that cannot fit, before
-the first allocation, and warn about one that will take very long.
+(all batches) and every :class:`simulation.Simulation` refuse a run that
+cannot fit, before the first allocation; `run`, `paper` and `sweep` warn
+about one that will take very long.
 """
 
 from __future__ import annotations
@@ -16,22 +17,25 @@ from __future__ import annotations
 import json
 import math
 import os
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 
-from .config import ConfigError, Scenario
+from .config import MAX_INDEX, ConfigError, Scenario
 
 REAL_BYTES = {"f32": 4, "f64": 8}
 DTYPE_BYTES = {"f64": 8, "i32": 4}
 # resident besides the fields: Python, NumPy, Taichi with LLVM and the compiled
-# kernels, by driver. Peak RSS less the fields (`/usr/bin/time -v taichi-mas
-# run ... --no-render`, 2026-12-15): the paper config (fused) 148 MiB; field-only
-# f32 runs (parallel) of 2048^2 and 8192^2, 231 and 222 MiB. The animation's
-# kernels and buffers are counted apart
+# kernels, an allowance by driver. Peak RSS less the fields measured 2026-12-15
+# from 118 to 231 MiB by how the process starts (`python -c` or the console
+# script) and the kernel cache: the paper config (fused) 148 MiB under
+# `/usr/bin/time -v taichi-mas run ... --no-render`; field-only f32 runs
+# (parallel) 122-231 MiB (benchmarks/memory_bench.py, /usr/bin/time)
 PROCESS_BYTES = {"fused": 160 * 2 ** 20, "parallel": 240 * 2 ** 20}
+# the animation's kernels, Pillow and matplotlib: a paper run with the GIF
+# peaked 174 MiB above one without; its buffers are counted apart
+RENDER_PROCESS_BYTES = 100 * 2 ** 20
 # node-updates/s assumed where `taichi-mas bench` has not measured this
 # machine (the CPU rates it measured on two cores: 1.2-2.4 G f32, 0.6-1.2 G f64)
-RENDER_PROCESS_BYTES = 100 * 2 ** 20
 DEFAULT_RATE = {"f32": 1.0e9, "f64": 0.5e9}
 LONG_RUN_S = 600.0  # a run estimated to take longer is started with a warning
 RESULTS = Path(__file__).resolve().parent.parent / "benchmarks" / "results.json"  # a checkout's
@@ -55,6 +59,7 @@ class Budget:
     nodes: int
     members: int
     precision: str
+    shape: object  # the simulation.Shape the fields are sized by (sensor flags left False)
     rate: float  # node-updates/s used for the estimate
     rate_what: str
     notes: list = field(default_factory=list)
@@ -78,6 +83,10 @@ class Budget:
                 f"work    {self.node_updates:.3g} node-updates ({self.members} member(s) x {self.nodes:,} nodes "
                 f"x {self.steps:,} steps x {self.substeps} substep(s)), about {_duration(self.seconds)} at "
                 f"{self.rate / 1e9:.2g} G node-updates/s ({self.rate_what})")
+
+    def without(self, *names: str) -> "Budget":
+        """This budget less some parts (those already resident in this process)."""
+        return replace(self, parts={k: v for k, v in self.parts.items() if k not in names})
 
     def refuse_if_too_big(self) -> "Budget":
         if self.available is not None and self.total > self.available:
@@ -109,6 +118,29 @@ FIXES = {
 }
 
 
+def combine(budgets: list[Budget]) -> Budget:
+    """One process running these batches one after another (a sweep, the
+    paper's four runs): the fields of every distinct shape stay allocated
+    (one State per shape), every other part is needed once, at its largest."""
+    first = budgets[0]
+    shapes = {}
+    for b in budgets:
+        shapes.setdefault(b.shape, b.parts["fields"])
+    parts = {k: max(b.parts.get(k, 0) for b in budgets) for b in budgets for k in b.parts}
+    parts["fields"] = sum(shapes.values())
+    return replace(first, parts=parts, node_updates=sum(b.node_updates for b in budgets),
+                   members=sum(b.members for b in budgets))
+
+
+FIXES_32 = {
+    "rho": "use a coarser grid or fewer members per batch (sweep --batch)",
+    "series": "use a smaller run.chunk_steps (rows kept on the device per launch)",
+    "member": "lower voronoi.max_overlap or use fewer sensors",
+    "cell_members": "lower voronoi.max_overlap or use fewer sensors",
+    "poly": "lower voronoi.max_neighbours or use fewer robots",
+}
+
+
 def estimate(scenarios: Scenario | list[Scenario], precision: str = "f64", render: bool | None = None,
              engine: str | None = None, chunk_steps: int | None = None) -> Budget:
     """The budget of one batch (B = len(scenarios)); render: whether the
@@ -135,7 +167,13 @@ def estimate(scenarios: Scenario | list[Scenario], precision: str = "f64", rende
                max_neighbours=min(sc.voronoi.max_neighbours, max(R - 1, 1)), chunk_rows=chunk,
                precision=precision, sensors_on_nodes=False, noisy=False)
     sizes = {"real": rb, **DTYPE_BYTES}
-    parts = {"fields": sum(sizes[d] * math.prod(shape) for d, shape in State.specs(sh).values())}
+    specs = State.specs(sh)
+    for name_, (_, shape) in specs.items():
+        if math.prod(shape) > MAX_INDEX:
+            raise BudgetError(f"{sc.source_file or sc.name}: the field {name_} would hold {math.prod(shape):,} "
+                              f"elements {shape}, more than the {MAX_INDEX:,} that Taichi's 32-bit indices reach; "
+                              f"{FIXES_32.get(name_, FIXES_32['rho'])}")
+    parts = {"fields": sum(sizes[d] * math.prod(shape) for d, shape in specs.values())}
     parts["process"] = PROCESS_BYTES[name]
     if name == "parallel" and S and R:
         from .binning import COMBINE_PARTS, SUP_SLOTS, TILE_SLOTS, tile_split
@@ -165,8 +203,7 @@ def estimate(scenarios: Scenario | list[Scenario], precision: str = "f64", rende
         rd = sc.render
         n_frames = sc.n_steps // rd.stride + 2
         nvx, nvy = view_size(nx, ny, rd.max_view)
-        # kept views, encoded frames, the renderer's fields, and its kernels,
-        # Pillow and matplotlib (a paper run with the GIF peaked 174 MB above one without)
+        # kept views, encoded frames, the renderer's fields, RENDER_PROCESS_BYTES
         parts["animation"] = (min(BUFFER_BYTES, n_frames * nvx * nvy * 4) + n_frames * rd.width * rd.height
                               + rd.width * rd.height * 40 + nvx * nvy * 32 + RENDER_PROCESS_BYTES)
     setup = S * 120  # positions, the bilinear stencil and their temporaries
@@ -178,7 +215,7 @@ def estimate(scenarios: Scenario | list[Scenario], precision: str = "f64", rende
     available, what = available_memory()
     return Budget(where=sc.source_file or sc.name, parts=parts, available=available, available_what=what,
                   node_updates=float(B) * nodes * steps * subs, steps=steps, substeps=subs, nodes=nodes,
-                  members=B, precision=precision, rate=rate, rate_what=rate_what)
+                  members=B, precision=precision, shape=sh, rate=rate, rate_what=rate_what)
 
 
 def available_memory() -> tuple[int | None, str]:
@@ -201,6 +238,7 @@ def available_memory() -> tuple[int | None, str]:
             use = int(Path(use_file).read_text().strip())
         except (OSError, ValueError):
             continue
+        use -= _reclaimable(Path(limit_file).parent)  # page cache the kernel drops before it refuses
         if limit.isdigit() and int(limit) < 2 ** 60:
             left = int(limit) - use
             if best is None or left < best:
@@ -209,6 +247,18 @@ def available_memory() -> tuple[int | None, str]:
     if best is not None and what == "this machine":
         what = "this machine (available memory)"
     return best, what
+
+
+def _reclaimable(cgroup: Path) -> int:
+    """Bytes of the cgroup's use that are inactive page cache (memory.stat)."""
+    try:
+        for line in (cgroup / "memory.stat").read_text().splitlines():
+            key, _, val = line.partition(" ")
+            if key in ("inactive_file", "total_inactive_file"):
+                return int(val)
+    except (OSError, ValueError):
+        pass
+    return 0
 
 
 def measured_rate(precision: str, nodes: int, substeps: int) -> tuple[float, str]:

@@ -161,14 +161,16 @@ def check(config: str, overrides=(), precision: str = "f64") -> str:
     return "\n".join(lines)
 
 
-def _budget(scenarios, precision: str, render: bool, say_long: bool = True) -> None:
-    """Refuse a run that cannot fit in memory, warn about a very long one: before any allocation."""
+def _budget(batches, precision: str, render: bool) -> None:
+    """Refuse runs that cannot fit in memory, warn about very long ones, before
+    any allocation: batches, each a list of scenarios, run one after another
+    in this process (budget.combine)."""
     import warnings
 
-    from .budget import estimate
+    from .budget import combine, estimate
 
-    bud = estimate(scenarios, precision, render=render).refuse_if_too_big()
-    if say_long and bud.warning():
+    bud = combine([estimate(b, precision, render=render) for b in batches]).refuse_if_too_big()
+    if bud.warning():
         warnings.warn(bud.warning())
 
 
@@ -183,14 +185,14 @@ def _dispatch(args) -> int:
         if sc.sweep:
             warnings.warn(f"{args.config} has a [sweep] table, which `taichi-mas run` ignores: running its base "
                           f"scenario only (`taichi-mas sweep {args.config} --out DIR` runs the members)")
-        _budget([sc], args.precision, render=not args.no_render and sc.render.enabled)
+        _budget([[sc]], args.precision, render=not args.no_render and sc.render.enabled)
         out = prepare_out(args.out or Path("out") / Path(args.config).stem)
         runtime.init(args.arch, args.precision, seed=sc.run.seed, fast_math=args.fast_math)
         from .runner import one_screen, run_scenario
 
         res = run_scenario(sc, out, quiet=args.quiet, render=False if args.no_render else None)
         if not args.quiet:
-            print(one_screen(res.summary, res.run_info, out))
+            print(one_screen(res.summary, res.run_info, out, res.files))
         return 0
     if args.cmd == "paper":
         from .paper import reproduce
@@ -203,7 +205,9 @@ def _dispatch(args) -> int:
             args.config = shown_path(PAPER_CONFIG)
         sc = cfg.load(args.config, args.overrides)
         check_paper_config(sc, args.overrides)
-        _budget([sc], args.precision, render=not args.no_render)
+        from .paper import variants
+
+        _budget([[v] for v in variants(sc).values()], args.precision, render=not args.no_render)
         if not args.calibrate:  # which writes nothing
             prepare_out(args.out)
         runtime.init(args.arch, args.precision, seed=sc.run.seed, fast_math=args.fast_math)
@@ -236,17 +240,14 @@ def _dispatch(args) -> int:
         out = args.out or ("benchmarks/quick.json" if args.quick else "benchmarks/results.json")
         return bench_main(quick=args.quick, out=prepare_out(out, is_file=True), arch=args.arch)
     if args.cmd == "sweep":
-        from .sweep import load_spec
+        from .sweep import load_spec, make_batches
         from .sweep import main as sweep_main
 
-        from .sweep import make_batches
-
         plan = load_spec(args.spec, args.overrides)  # a bad spec is named before the folder is made
-        for bt in make_batches(plan.members, args.batch):
-            _budget([m.scenario for m in bt.members], args.precision, render=False, say_long=False)
+        _budget([[m.scenario for m in bt.members] for bt in make_batches(plan.members, args.batch)],
+                args.precision, render=False)
         prepare_out(args.out)
-
-        return sweep_main(args)
+        return sweep_main(args, plan)
     raise AssertionError(args.cmd)
 
 

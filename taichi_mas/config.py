@@ -526,7 +526,7 @@ def validate(sc: Scenario) -> None:
     if 2 * g.nx * g.ny > MAX_INDEX:
         gb = 2 * g.nx * g.ny * 8 / 2 ** 30
         raise ConfigError(f"{s}: grid.nx x grid.ny = {g.nx:,} x {g.ny:,} nodes is too many: the field alone needs "
-                          f"{gb:.3g} GB of memory in f64 ({gb / 2:.3g} GB in f32), and Taichi indexes a field with "
+                          f"{gb:.3g} GiB of memory in f64 ({gb / 2:.3g} GiB in f32), and Taichi indexes a field with "
                           f"32-bit integers: its two time levels need 2 nx ny <= {MAX_INDEX:,} (at most 32,767 x "
                           "32,767 nodes); use a coarser grid", key=("grid.nx", "grid.ny"))
     _positive(s, "grid.Lx", g.Lx)
@@ -576,7 +576,8 @@ def validate(sc: Scenario) -> None:
         _positive(s, f"{k}.decay", src.decay, allow_zero=True)
         _finite(s, f"{k}.t_on", src.t_on)
         if not src.t_off > src.t_on:
-            raise ConfigError(f"{s}: {k}: t_off = {src.t_off} must be after t_on = {src.t_on}", key=f"{k}")
+            raise ConfigError(f"{s}: {k}: t_off = {src.t_off} must be after t_on = {src.t_on}",
+                              key=(f"{k}.t_on", f"{k}.t_off"))
         _inside(s, f"{k}.position", src.position, sc)
         for j, w in enumerate(src.waypoints):
             _inside(s, f"{k}.waypoints[{j}]", w, sc)
@@ -638,13 +639,13 @@ def validate(sc: Scenario) -> None:
     _choice(s, "voronoi.model", v.model, CHOICES["voronoi.model"])
     n = sc.n_robots
     if len(v.comm_radius) not in (1, max(n, 1)):
-        raise ConfigError(f"{s}: voronoi.comm_radius has {len(v.comm_radius)} values; give one, or one per robot ({n})", key=("voronoi.comm_radius", "robots"))
+        raise ConfigError(f"{s}: voronoi.comm_radius has {len(v.comm_radius)} values; give one, or one per robot ({n})", key=("voronoi.comm_radius", "robots.positions", "robots.count", "robots.layout"))
     for j, R in enumerate(v.comm_radius):
         _positive(s, f"voronoi.comm_radius[{j}]", R, finite=False)
     _int_range(s, "voronoi.max_overlap", v.max_overlap, 1)
     _int_range(s, "voronoi.max_neighbours", v.max_neighbours, 1)
     if n and se.layout == "none" and c.mode != "uncontrolled":
-        raise ConfigError(f"{s}: robots need sensors: set sensors.layout, or control.mode = 'uncontrolled'", key=("robots", "sensors.layout", "control.mode"))
+        raise ConfigError(f"{s}: robots need sensors: set sensors.layout, or control.mode = 'uncontrolled'", key=("sensors.layout", "control.mode", "robots.positions", "robots.count", "robots.layout"))
     for i, ob in enumerate(sc.obstacles):
         k = f"obstacles.{i}"
         if not ob.waypoints:

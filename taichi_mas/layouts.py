@@ -43,7 +43,7 @@ def robot_positions(sc) -> tuple[tuple[float, float], ...]:
     n, Lx, Ly = r.count, sc.grid.Lx, sc.grid.Ly
     if r.layout == "grid":
         # a near-square lattice of cell centres; the paper's 4 sit at thirds
-        cols = math.ceil(math.sqrt(n * Lx / Ly))
+        cols = min(n, max(1, math.ceil(math.sqrt(n * Lx / Ly))))  # bounded: a domain of any aspect
         rows = math.ceil(n / cols)
         pts = [((c + 0.5) * Lx / cols, (q + 0.5) * Ly / rows) for q in range(rows) for c in range(cols)]
         return tuple(pts[:n])

@@ -189,16 +189,20 @@ def report_markdown(table: list[dict], sc: Scenario, runs: dict) -> str:
     return "\n".join(lines)
 
 
-def reproduce(sc: Scenario, out: Path, quiet: bool = False, render: bool = True) -> dict:
-    out.mkdir(parents=True, exist_ok=True)
-    runs = {}
-    variants = {
+def variants(sc: Scenario) -> dict[str, Scenario]:
+    """The paper's four runs: CVT, the uniform layout, no control, CVT without the obstacle."""
+    return {
         "cvt": _mode(sc, "cvt"),
         "uniform": _mode(sc, "uniform"),
         "uncontrolled": _mode(sc, "uncontrolled"),
         "cvt_no_obstacle": replace(_mode(sc, "cvt"), obstacles=()),
     }
-    for name, v in variants.items():
+
+
+def reproduce(sc: Scenario, out: Path, quiet: bool = False, render: bool = True) -> dict:
+    out.mkdir(parents=True, exist_ok=True)
+    runs = {}
+    for name, v in variants(sc).items():
         t0 = time.perf_counter()
         res = run_scenario(v, out / name, quiet=quiet, render=render and name == "cvt", label=name)
         runs[name] = res

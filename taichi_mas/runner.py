@@ -24,6 +24,7 @@ class Result:
     snapshots: dict = field(default_factory=dict)
     out: Path | None = None
     run_info: dict = field(default_factory=dict)  # where and how fast it ran (run_info.json)
+    files: list = field(default_factory=list)  # the files written into out
 
 
 def summary_of(sim: Simulation, b: int, rows: np.ndarray) -> dict:
@@ -127,7 +128,12 @@ def run_scenario(sc: cfg.Scenario, out: str | Path | None = None, quiet: bool = 
         out = Path(out)
         out.mkdir(parents=True, exist_ok=True)
         metrics.write_series(out / "series.csv", rows, sim.shape.n_robots, sim.shape.gabriel)
-        save_snapshots(out / "snapshots.npz", sim, snaps.saved)
+        if snaps.saved:
+            save_snapshots(out / "snapshots.npz", sim, snaps.saved)
+        else:  # render.snapshots = []: none, and none of an earlier run left to be read with this one
+            (out / "snapshots.npz").unlink(missing_ok=True)
+        summary_files = ["series.csv", "summary.json", "run_info.json"] + (["snapshots.npz"] if snaps.saved else [])
+        res.files = summary_files
         metrics.write_json(out / "summary.json", summary)
         metrics.write_json(out / "run_info.json", info)
     return res
@@ -136,7 +142,7 @@ def run_scenario(sc: cfg.Scenario, out: str | Path | None = None, quiet: bool = 
 MAX_LISTED_ROBOTS = 8  # more robots than this: one_screen names only the closest to an obstacle
 
 
-def one_screen(summary: dict, info: dict, out: Path | None = None) -> str:
+def one_screen(summary: dict, info: dict, out: Path | None = None, files: list | None = None) -> str:
     """The summary a person reads after `taichi-mas run` (summary.json and run_info.json)."""
     s = summary
     lines = [
@@ -170,5 +176,5 @@ def one_screen(summary: dict, info: dict, out: Path | None = None) -> str:
         lines.append(f"animation       {r['path']} ({r['frames']} frames, {r['bytes'] / 1e6:.2f} MB, "
                      f"{info['render']['ms_per_frame']:.1f} ms/frame)")
     if out is not None:
-        lines.append(f"wrote           {out}/series.csv, summary.json, run_info.json, snapshots.npz")
+        lines.append(f"wrote           {out}/" + ", ".join(files or ["series.csv", "summary.json", "run_info.json"]))
     return "\n".join(lines)

@@ -12,7 +12,7 @@ from __future__ import annotations
 import hashlib
 import math
 import time
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import numpy as np
 import taichi as ti
@@ -289,8 +289,12 @@ class Simulation:
         self.chunk_steps = max(1, chunk_steps or default_chunk_steps(base, len(self.scenarios), name))
         from .budget import estimate
 
-        estimate(self.scenarios, current().precision, render=False, engine=name,
-                 chunk_steps=self.chunk_steps).refuse_if_too_big()  # before any field is allocated
+        # before any field is allocated: the process itself is resident, and
+        # so are the fields of a shape already built in it
+        bud = estimate(self.scenarios, current().precision, render=False, engine=name, chunk_steps=self.chunk_steps)
+        flags = dict(sensors_on_nodes=False, noisy=False)
+        cached = any(replace(k, **flags) == bud.shape for k in _states())
+        bud.without("process", *(("fields",) if cached else ())).refuse_if_too_big()
         self.shape = batch_shape(self.scenarios, self.chunk_steps)
         self._st = State.get(self.shape)
         self.driver = drivers.make(name, self)

@@ -738,9 +738,10 @@ def plot(out: str | Path, x: str, hue: str | None = None,
     return path
 
 
-def main(args) -> int:
-    """`taichi-mas sweep SPEC --out DIR [...]` (argparse args from cli.py)."""
-    plan = load_spec(args.spec, args.overrides)
+def main(args, plan: Plan | None = None) -> int:
+    """`taichi-mas sweep SPEC --out DIR [...]` (argparse args from cli.py;
+    plan: the spec already loaded)."""
+    plan = plan or load_spec(args.spec, args.overrides)
     try:
         rep = run_sweep(plan, args.out, engine=args.engine, address=args.address, workers=args.workers,
                         resume=args.resume, series=args.series, batch=args.batch, arch=args.arch,

@@ -61,11 +61,11 @@ def test_a_very_long_run_is_started_with_a_warning():
     sc = config.load(FIELD, ["grid.nx=4096", "grid.ny=4096", "time.T=1.0"])  # 1e6 steps of 16.8M nodes
     with warnings.catch_warnings(record=True) as w:
         warnings.simplefilter("always")
-        _budget([sc], "f32", render=False)
+        _budget([[sc]], "f32", render=False)
     assert len(w) == 1 and "estimated to take about" in str(w[0].message) and "node-updates" in str(w[0].message)
     with warnings.catch_warnings(record=True) as w:
         warnings.simplefilter("always")
-        _budget([config.load(PAPER)], "f64", render=True)
+        _budget([[config.load(PAPER)]], "f64", render=True)
     assert not w
 
 
@@ -73,4 +73,26 @@ def test_check_refuses_an_impossible_grid_fast():
     r = subprocess.run([sys.executable, "-m", "taichi_mas.cli", "check", PAPER, "--set", "grid.nx=100000",
                         "--set", "grid.ny=100000"], capture_output=True, text=True, timeout=5)
     assert r.returncode == 2 and "Traceback" not in r.stderr
-    assert "the field alone needs 149 GB of memory in f64" in r.stderr
+    assert "the field alone needs 149 GiB of memory in f64" in r.stderr
+
+
+def test_every_field_is_checked_against_32_bit_indices():
+    # the grid check covers rho alone; a Gabriel membership table of
+    # 5800^2 sensors x 64 cells holds 2.15e9 entries
+    sc = config.load(PAPER, ["voronoi.model=gabriel", "voronoi.max_overlap=64", "robots.layout=grid",
+                             "robots.count=64", "sensors.nx=5800", "sensors.ny=5800"])
+    with pytest.raises(BudgetError, match=r"the field member would hold 2,152,960,000 elements .* voronoi.max_overlap"):
+        estimate(sc, "f32")
+
+
+def test_runs_in_one_process_keep_the_fields_of_every_shape():
+    # the paper's four runs: cvt, uniform and uncontrolled share one shape,
+    # the run without the obstacle has another, and both stay allocated
+    from taichi_mas.budget import combine
+    from taichi_mas.paper import variants
+
+    bs = [estimate(v, "f64", render=False) for v in variants(config.load(PAPER)).values()]
+    assert len({b.shape for b in bs}) == 2
+    both = combine(bs)
+    assert both.parts["fields"] == bs[0].parts["fields"] + bs[3].parts["fields"]
+    assert both.parts["process"] == bs[0].parts["process"]  # once

@@ -205,6 +205,18 @@ def test_range_error_of_the_file_itself_names_the_file(tmp_path):
         config.load(bad, ["control.K_c=0.1"])  # an unrelated --set is not blamed
 
 
+@pytest.mark.parametrize("items, blamed", [
+    (["voronoi.comm_radius=[1, 2]", "robots.k_p=2"], "voronoi.comm_radius=[1, 2]"),  # not robots.k_p
+    (["sources.0.t_off=0.0", "sources.0.strength=1"], "sources.0.t_off=0.0"),
+    (["sensors.layout=none", "robots.a_max=2"], "sensors.layout=none"),
+])
+def test_a_set_that_did_not_cause_the_error_is_not_blamed(items, blamed):
+    with pytest.raises(ConfigError) as e:
+        config.load(PAPER, items)
+    where = str(e.value).split(": ", 1)[0]
+    assert where == (f"{PAPER} --set {blamed}" if blamed else PAPER), str(e.value)
+
+
 @pytest.mark.parametrize("item, says", [
     ("sources.3.strength=1", "there is no entry 3 in sources (it has one: sources.0)"),
     ("obstacles.5.speed=1", "there is no entry 5 in obstacles (it has one: obstacles.0)"),

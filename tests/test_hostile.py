@@ -10,6 +10,7 @@ import pytest
 from taichi_mas import config
 from taichi_mas.cli import check
 from taichi_mas.config import ConfigError
+from taichi_mas.layouts import robot_positions
 
 PAPER = "configs/paper_icma05.toml"
 HOSTILE = ["-1", "0", "1e308", "-1e308", "nan", "inf", "-inf", '"x"', "[]", "true", "[1, 2, 3]", "1e-320", "{}",
@@ -37,7 +38,9 @@ STRUCTURAL = [["grid.nx=100000", "grid.ny=100000"], ["robots.layout=grid", "robo
               ["sensors.nx=100000", "sensors.ny=100000"], ["robots.layout=random", "robots.count=2147483647"],
               ["time.dt=1e-300"], ["time.T=1e300", "time.dt=1e-300"], ["render.width=100000000"],
               ["sensors.layout=nodes", "sensors.stride=1", "grid.nx=60000", "grid.ny=60000"],
-              ["voronoi.model=gabriel", "voronoi.max_overlap=2000000000"], ["voronoi.comm_radius=[1, 2]"]]
+              ["voronoi.model=gabriel", "voronoi.max_overlap=2000000000"], ["voronoi.comm_radius=[1, 2]"],
+              ["robots.layout=grid", "robots.count=4", "grid.Lx=1e300"],
+              ["robots.layout=grid", "robots.count=4", "grid.Ly=1e300"]]
 
 
 def test_schema_walk_covers_every_key():
@@ -63,3 +66,5 @@ def _check_cleanly(items):
         assert "\n" not in msg and len(msg) < 600, msg
         return
     assert out.startswith(f"{PAPER}: ok"), out
+    # what a run builds first, from an accepted config: the robots' start
+    robot_positions(config.load(PAPER, items))

@@ -136,7 +136,10 @@ def test_make_demo_rewrites_the_committed_renders_byte_for_byte(tmp_path):
     tracked = subprocess.run(["git", "ls-files", "renders/paper_icma05"], capture_output=True, text=True,
                              check=True).stdout.split()
     assert len(tracked) > 20
-    differ = [f for f in tracked if (tmp_path / f).read_bytes() != Path(f).read_bytes()]
+    # against the committed bytes, not the working tree (a local rerun must not hide a change)
+    committed = {f: subprocess.run(["git", "show", f"HEAD:{f}"], capture_output=True, check=True).stdout
+                 for f in tracked}
+    differ = [f for f in tracked if (tmp_path / f).read_bytes() != committed[f]]
     assert not differ, f"make demo would rewrite {differ}"
     made = {str(p.relative_to(tmp_path)) for p in (tmp_path / "renders").rglob("*") if p.is_file()}
     assert made - set(tracked) == {f"renders/paper_icma05/{k}/run_info.json"

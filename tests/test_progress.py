@@ -49,3 +49,21 @@ def test_drawing_the_frames_after_the_last_step_is_a_phase_of_its_own(tmp_path):
     last = render_line.split("\r")[-1]
     assert last.startswith("paper render [") and "100.0%" in last and f"{rec.n_frames}/{rec.n_frames} frames" in last
     assert text.endswith("\n") and text.count("\n") == 2
+
+
+def test_frames_drawn_during_the_run_leave_the_bar_to_the_run(tmp_path, monkeypatch):
+    # with the colour range fixed at the first frame (the views outgrew the
+    # buffer), frames are drawn as the run goes: no render phase interrupts
+    # the simulate bar, which ends at 100 %
+    from taichi_mas.render import animation
+
+    monkeypatch.setattr(animation, "BUFFER_BYTES", 0)
+    sc = config.load(PAPER, ["time.T=0.2", "render.stride=25", "render.width=256", "render.height=128"])
+    out = io.StringIO()
+    sim = Simulation(sc)
+    bar = Progress(sim.n_total, enabled=True, stream=out, label="paper")
+    rec = FrameRecorder(sc, tmp_path, quiet=True, progress=bar)
+    sim.run([bar, rec])
+    text = out.getvalue()
+    assert "render" not in text and rec.fixed_early and rec.n_frames == 5
+    assert text.split("\r")[-1].startswith("paper simulate [") and "100.0%" in text.split("\r")[-1]

@@ -387,3 +387,12 @@ def test_f32_run_compiles_without_precision_warnings(tmp_path):
     assert r.returncode == 0, r.stderr[-2000:]
     assert (tmp_path / "out" / "paper_icma05.gif").exists()
     assert "lose precision" not in r.stderr, r.stderr[-3000:]
+
+
+def test_no_snapshots_leaves_no_snapshot_file_of_an_earlier_run(tmp_path):
+    from taichi_mas.runner import run_scenario
+
+    run_scenario(config.load(PAPER, ["time.T=0.1"]), tmp_path, quiet=True, render=False)
+    assert (tmp_path / "snapshots.npz").is_file()
+    res = run_scenario(config.load(PAPER, ["time.T=0.1", "render.snapshots=[]"]), tmp_path, quiet=True, render=False)
+    assert not (tmp_path / "snapshots.npz").exists() and "snapshots.npz" not in res.files

@@ -126,7 +126,8 @@ class FrameRecorder(Tracker):
         self.max_abs = 0.0
         self.numbers: list[tuple] = []  # (t, sum of readings, safe share) of each frame, as printed
         self.waiting: list = []  # (frame, trail count, view) whose series row has not been recorded yet
-        self.row_stats = np.zeros((0, 2))  # (sum of readings, safe share) of every row of member 0 so far
+        self.row_stats: dict[int, tuple] = {}  # step -> (sum of readings, safe share) of member 0, frame steps only
+        self._rows_seen = 0  # rows of member 0 taken so far
         self.n_frames = 0
         self.t_capture = self.t_draw = self.t_encode = 0.0
         self.first_draw_s = 0.0
@@ -141,6 +142,7 @@ class FrameRecorder(Tracker):
         self.rnd = raster.get_renderer(self.sc.render.width, self.sc.render.height, self.nvx, self.nvy)
         self.n_robots = sim.shape.n_robots
         self.n_sensors = sim.shape.n_sensors
+        self._n_total = sim.n_total
         # every trail step is two segments (line and halo); sensors, obstacles, robots are discs
         n_trail = sim.n_total // self.trail_every + 2
         self.rnd.reserve(discs=sim.shape.n_sensors + 2 * len(self.sc.obstacles) + self.n_robots + 16,
@@ -223,16 +225,16 @@ class FrameRecorder(Tracker):
     def _release_waiting(self) -> None:
         """Frames whose row has been recorded get its numbers and go on: kept
         until the colour range is fixed, else drawn at once."""
-        while self.waiting and self.waiting[0][0].step < len(self.row_stats):
+        while self.waiting and self.waiting[0][0].step < self._rows_seen:
             frame, n_trail, view = self.waiting.pop(0)
             if self.n_sensors:
-                frame.sensor_sum, frame.safe_fraction = (float(x) for x in self.row_stats[frame.step])
+                frame.sensor_sum, frame.safe_fraction = (float(x) for x in self.row_stats.pop(frame.step))
             self.numbers.append((frame.t, frame.sensor_sum, frame.safe_fraction))
             if self.norm is None:
                 self.pending.append((frame, n_trail, view))
                 if sum(v.nbytes for _, _, v in self.pending) > BUFFER_BYTES:
                     self.fixed_early = True
-                    self._fix_range()
+                    self._fix_range(after_run=False)
             else:
                 self._draw_and_encode(frame, n_trail, view)
 
@@ -244,8 +246,10 @@ class FrameRecorder(Tracker):
                         dtype=int).reshape(-1, 2)
         for rows in sim.rows[self._chunks:]:
             rows = rows[0]
-            self.row_stats = np.concatenate([self.row_stats, rows[:, [engine.C_SUM, engine.C_SAFE]]])
             k = np.arange(self._row, self._row + len(rows))
+            for n in k[(k % self.interval == 0) | (k == self._n_total)]:  # the frames' steps
+                self.row_stats[int(n)] = (rows[n - self._row, engine.C_SUM], rows[n - self._row, engine.C_SAFE])
+            self._rows_seen = self._row + len(rows)
             keep = rows[k % self.trail_every == 0]
             self._row += len(rows)
             if not len(keep) or not self.n_robots:
@@ -261,8 +265,9 @@ class FrameRecorder(Tracker):
         self._chunks = len(sim.rows)
 
     # --- drawing ------------------------------------------------------------------------------
-    def _fix_range(self) -> None:
-        """The colour range from the frames kept so far; then draw them all."""
+    def _fix_range(self, after_run: bool = True) -> None:
+        """The colour range from the frames kept so far; then draw them all
+        (after_run: the run is over, so the drawing is reported as its own phase)."""
         self.norm = cm.choose_norm(self.sc, self.max_abs)
         self.scene = raster.Scene.from_scenario(self.sc, self.norm)
         if self.fixed_early and not self.quiet:
@@ -292,7 +297,7 @@ class FrameRecorder(Tracker):
             if im is None:
                 im = self._draw(frame, n_trail, view)
             self._encode(im)
-            if self.progress is not None:
+            if after_run and self.progress is not None:
                 self.progress.phase("render", k + 1, len(pending), "frames")
 
     def _draw_and_encode(self, frame, n_trail, view) -> None:

@@ -36,14 +36,19 @@ def test_time_left_leaves_out_the_compile_of_the_first_chunk():
     assert "50.0%" in lines[-1]
 
 
-def test_drawing_the_frames_after_the_last_step_is_a_phase_of_its_own(tmp_path):
+def run_with_a_bar(tmp_path):
+    """A short paper run with the animation and an enabled bar: (what the bar wrote, the recorder)."""
     sc = config.load(PAPER, ["time.T=0.2", "render.stride=25", "render.width=256", "render.height=128"])
     out = io.StringIO()
     sim = Simulation(sc)
     bar = Progress(sim.n_total, enabled=True, stream=out, label="paper")
     rec = FrameRecorder(sc, tmp_path, quiet=True, progress=bar)
     sim.run([bar, rec])
-    text = out.getvalue()
+    return out.getvalue(), rec
+
+
+def test_drawing_the_frames_after_the_last_step_is_a_phase_of_its_own(tmp_path):
+    text, rec = run_with_a_bar(tmp_path)
     sim_line, render_line = text.split("\n")[:2]
     assert sim_line.split("\r")[-1].startswith("paper simulate [") and "100.0%" in sim_line
     last = render_line.split("\r")[-1]
@@ -58,12 +63,6 @@ def test_frames_drawn_during_the_run_leave_the_bar_to_the_run(tmp_path, monkeypa
     from taichi_mas.render import animation
 
     monkeypatch.setattr(animation, "BUFFER_BYTES", 0)
-    sc = config.load(PAPER, ["time.T=0.2", "render.stride=25", "render.width=256", "render.height=128"])
-    out = io.StringIO()
-    sim = Simulation(sc)
-    bar = Progress(sim.n_total, enabled=True, stream=out, label="paper")
-    rec = FrameRecorder(sc, tmp_path, quiet=True, progress=bar)
-    sim.run([bar, rec])
-    text = out.getvalue()
+    text, rec = run_with_a_bar(tmp_path)
     assert "render" not in text and rec.fixed_early and rec.n_frames == 5
     assert text.split("\r")[-1].startswith("paper simulate [") and "100.0%" in text.split("\r")[-1]

@@ -441,7 +441,7 @@ def _insert_neighbour(st: ti.template(), b, i, j, n_nb):
     if y < cap:
         st.neighbour[b, i, y] = j
     if n_nb + 1 > cap:
-        st.overflow[b] |= 1
+        st.overflow[b] |= I.OVERFLOW_NEIGHBOURS
     return n_nb + 1
 
 
@@ -721,7 +721,7 @@ def _gabriel_sweep(st: ti.template(), bn: ti.template(), cs: ti.template(), b, t
                 if n_m < st.max_overlap:
                     st.member[b, s, n_m] = i
                 else:
-                    st.overflow[b] |= 2
+                    st.overflow[b] |= I.OVERFLOW_OVERLAP
                 n_m += 1
                 _add_moments(st, bn, bt, a if inside else -1, i, phi, phi * q[0], phi * q[1], 1)
         st.n_member[b, s] = ti.min(n_m, st.max_overlap)

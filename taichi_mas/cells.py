@@ -214,7 +214,7 @@ def gabriel_robot(st: ti.template(), b, i):
                 if n_nb < st.max_neighbours:
                     st.neighbour[b, i, n_nb] = j
                 else:
-                    st.overflow[b] |= 1
+                    st.overflow[b] |= I.OVERFLOW_NEIGHBOURS
                 n_nb += 1
     n_nb = ti.min(n_nb, st.max_neighbours)
     st.n_neighbour[b, i] = n_nb
@@ -247,7 +247,7 @@ def assign_gabriel(st: ti.template(), b, s):
             if n_m < st.max_overlap:
                 st.member[b, s, n_m] = i
             else:
-                st.overflow[b] |= 2
+                st.overflow[b] |= I.OVERFLOW_OVERLAP
             n_m += 1
             _accumulate(st, b, i, s, phi, q)
     st.n_member[b, s] = ti.min(n_m, st.max_overlap)

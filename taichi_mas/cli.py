@@ -34,6 +34,8 @@ def prepare_out(path: str | Path, flag: str = "--out", is_file: bool = False) ->
         raise OutputError(f"{flag} {path}: is a folder; name a file, e.g. {flag} {path / 'results.json'}")
     for p in [folder, *folder.parents]:
         if p.exists() and not p.is_dir():
+            if is_file:
+                raise OutputError(f"{flag} {path}: lies inside {p}, which is a file; name a file in a folder")
             what = "is a file" if p == folder else f"lies inside {p}, which is a file"
             raise OutputError(f"{flag} {path}: {what}; name a folder, e.g. {flag} {p.parent / (p.name + '_out')}")
         if p.exists():
@@ -71,7 +73,7 @@ def build_parser() -> argparse.ArgumentParser:
 
     p = sub.add_parser("run", help="run a scenario config; writes series.csv, summary.json, snapshots, animation")
     p.add_argument("config")
-    p.add_argument("--out", default=None, help="output folder (default: out/<config name>)")
+    p.add_argument("--out", default=None, help="output folder (default: out/<config file name without .toml>)")
     p.add_argument("--no-render", action="store_true", help="skip the animation")
     _common(p)
     _fast_math(p)
@@ -154,11 +156,15 @@ def check(config: str, overrides=(), precision: str = "f64") -> str:
     bud = estimate(sc, precision).refuse_if_too_big()
     lines = [f"{config}: ok — {sc.grid.nx} x {sc.grid.ny} nodes, {sc.n_steps} steps of {sc.time.dt} s, "
              f"{sc.substeps} substep(s) each (stable bound: {sc.stable_substeps()}), "
-             f"{sc.n_robots} robots, {len(sc.obstacles)} obstacles, {len(sc.sources)} sources"]
+             f"{_n(sc.n_robots, 'robot')}, {_n(len(sc.obstacles), 'obstacle')}, {_n(len(sc.sources), 'source')}"]
     lines += ["  " + x for x in bud.describe().splitlines()]
     if plan is not None:
         lines.append(f"{config}: [sweep] ok — {len(plan.members)} members over {', '.join(plan.keys)}")
     return "\n".join(lines)
+
+
+def _n(k: int, what: str) -> str:
+    return f"{k} {what}" + ("" if k == 1 else "s")
 
 
 def _budget(batches, precision: str, render: bool) -> None:

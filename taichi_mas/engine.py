@@ -133,7 +133,7 @@ def add_sources(st: ti.template(), b, q, t):
 def robot_step(st: ti.template(), b, r, n):
     """Spec 11 item 6 for robot r; returns 1 if a collision was unavoidable."""
     unavoidable = 0
-    if is_active(st, b, n) and st.IP[b, I.MODE] == 0:
+    if is_active(st, b, n) and st.IP[b, I.MODE] == I.MODE_CVT:
         dt = st.P[b, I.DT]
         t = n * dt
         a_max = st.P[b, I.A_MAX]
@@ -207,7 +207,7 @@ def observe_member(st: ti.template(), b, n, p, row, with_mass):
                     n_safe += cells.is_safe(val, lo, hi)
                 acc += val
             st.cell_sum[b, r] = acc
-        release_on = is_active(st, b, n) and st.IP[b, I.MODE] != 2
+        release_on = is_active(st, b, n) and st.IP[b, I.MODE] != I.MODE_UNCONTROLLED
         for r in range(st.n_robots):
             cells.release_rate(st, b, r, release_on)
     mass = ti.f64(0.0)
@@ -310,7 +310,7 @@ def record_parallel(st: ti.template(), n: ti.i32, p: ti.i32, row: ti.i32):
     for b, i in ti.ndrange(st.B, st.nx):
         st.row_acc[b, i] = diffusion.row_mass(st.rho, b, p, i)
     for b in range(st.B):
-        release_on = is_active(st, b, n) and st.IP[b, I.MODE] != 2
+        release_on = is_active(st, b, n) and st.IP[b, I.MODE] != I.MODE_UNCONTROLLED
         for r in range(st.n_robots):
             cells.release_rate(st, b, r, release_on)
         s_sum = ti.f64(0.0)

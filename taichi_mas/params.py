@@ -35,7 +35,11 @@ PERIOD_STEPS = 6
 NOISE_SEED = 7
 N_IP = 8
 
-MODES = {"cvt": 0, "uniform": 1, "uncontrolled": 2}
+MODE_CVT, MODE_UNIFORM, MODE_UNCONTROLLED = 0, 1, 2  # IP[b, MODE]: control.mode
+MODES = {"cvt": MODE_CVT, "uniform": MODE_UNIFORM, "uncontrolled": MODE_UNCONTROLLED}
+# bits of State.overflow[b]: a Gabriel storage bound was exceeded (voronoi.*)
+OVERFLOW_NEIGHBOURS = 1  # a robot has more than max_neighbours Gabriel neighbours
+OVERFLOW_OVERLAP = 2  # a sensor lies in more than max_overlap cells
 SIDES = ("x0", "x1", "y0", "y1")
 PROFILE = {"constant": 0, "exp": 1}
 

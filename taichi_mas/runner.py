@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import math
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -139,6 +140,10 @@ def run_scenario(sc: cfg.Scenario, out: str | Path | None = None, quiet: bool = 
     return res
 
 
+def _finite(x) -> bool:
+    return x is not None and math.isfinite(x)
+
+
 MAX_LISTED_ROBOTS = 8  # more robots than this: one_screen names only the closest to an obstacle
 
 
@@ -155,8 +160,9 @@ def one_screen(summary: dict, info: dict, out: Path | None = None, files: list |
         f"engine {s['engine']}, {info['device']}",
         f"compile         {info['compile_time_s']:.2f} s;  stepping {info['wall_time_s'] * 1e3:.1f} ms",
         f"sensor sum      peak {s['peak_sensor_sum']:.4g} at t = {s['t_peak']:.3f} s, final "
-        f"{s['final_sensor_sum']:.4g} ({100 * s['final_over_peak']:.1f} % of peak), "
-        f"monotone after peak: {s['monotone_after_peak']}",
+        f"{s['final_sensor_sum']:.4g} ("
+        + (f"{100 * s['final_over_peak']:.1f} % of peak" if _finite(s["final_over_peak"]) else "no peak: the sum stays 0")
+        + f"), monotone after peak: {s['monotone_after_peak']}",
         f"final mass      {s['final_mass']:.6g}",
         "safe sensors    " + (", ".join(f"t={k}s {100 * v:.1f}%" for k, v in s["safe_fraction_at"].items())
                               or f"{100 * s['final_safe_fraction']:.1f}% at the end (T is under the first 1 s sample)"),

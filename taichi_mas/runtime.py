@@ -85,7 +85,7 @@ def arch_choice(arch: str | None = None, pop: bool = False) -> str:
     chosen = arch or env or "cpu"
     if chosen not in ARCHES:
         where = f"--arch {arch!r}" if arch else f"the environment variable TI_ARCH={env!r}"
-        fix = "" if arch else "; unset TI_ARCH or set it to one of those"
+        fix = "" if arch else "; unset TI_ARCH or set it to one of those (or to Taichi's x64 or arm64)"
         raise ArchError(f"{where} is not one of {', '.join(ARCHES)}{fix}")
     if pop:  # only once checked: a bad value must fail every init, not just the first
         os.environ.pop("TI_ARCH", None)
@@ -101,7 +101,11 @@ def init(arch: str | None = None, precision: str = "f64", seed: int = 0,
     choice is a no-op; with another choice Taichi is reset.
     """
     global _current
+    env = os.environ.get("TI_ARCH")
+    where = f"--arch {arch}" if arch or not env else f"TI_ARCH={env}"  # what a message names
     arch = arch_choice(arch, pop=True)  # Taichi reads TI_ARCH too, and knows no "cpu" or "gpu"
+    if arch == "vulkan":
+        raise ArchError(f"{where}: {VULKAN_UNSUPPORTED}; use --arch cpu, or --arch cuda on an NVIDIA GPU")
     if precision not in PRECISIONS:
         raise ValueError(f"--precision {precision!r} is not one of {', '.join(PRECISIONS)}")
     if _current and (_current.requested_arch, _current.precision, _current.seed, _current.fast_math) == \
@@ -132,10 +136,11 @@ def init(arch: str | None = None, precision: str = "f64", seed: int = 0,
     # shape). 1 GiB keeps the bench, the tests and the configs warm together
     if "TI_OFFLINE_CACHE_MAX_SIZE_OF_FILES" not in os.environ:  # the user's own cap wins
         kw["offline_cache_max_size_of_files"] = OFFLINE_CACHE_BYTES
-    if arch == "vulkan":
-        raise ArchError(f"--arch vulkan: {VULKAN_UNSUPPORTED}; use --arch cpu, or --arch cuda on an NVIDIA GPU")
     fallback_why = ""
-    if arch == "gpu":
+    if arch == "cuda" and not _has_library("cuda"):
+        # without it Taichi prints two warnings of its own before falling back
+        arch_t, fallback_why = "cpu", "no CUDA driver (libcuda) found"
+    elif arch == "gpu":
         # Taichi 1.7's own ti.gpu probe segfaults where libcuda is missing:
         # pick CUDA where its driver library is there, else the CPU
         arch_t = "cuda" if _has_library("cuda") else "cpu"
@@ -151,7 +156,7 @@ def init(arch: str | None = None, precision: str = "f64", seed: int = 0,
     actual = _arch_name(ti.lang.impl.current_cfg().arch)
     if arch != "cpu" and actual in ("x64", "arm64"):
         why = fallback_why or f"the {arch_t} backend could not start"
-        warnings.warn(f"--arch {arch}: {why}; running on the CPU ({actual})", RuntimeWarning, stacklevel=2)
+        warnings.warn(f"{where}: {why}; running on the CPU ({actual})", RuntimeWarning, stacklevel=2)
     _current = Runtime(arch=actual, requested_arch=arch, precision=precision, seed=seed,
                        device=_device_name(actual), fast_math=fast_math)
     log.info("taichi initialised: %s", _current)

@@ -436,10 +436,10 @@ class Simulation:
             if f:
                 sc = self.scenarios[b]
                 what = []
-                if f & 1:
+                if f & I.OVERFLOW_NEIGHBOURS:
                     what.append(f"a robot has more than voronoi.max_neighbours = {self.shape.max_neighbours} "
                                 "Gabriel neighbours")
-                if f & 2:
+                if f & I.OVERFLOW_OVERLAP:
                     what.append(f"a sensor lies in more than voronoi.max_overlap = {self.shape.max_overlap} cells")
                 raise SimulationError(f"{sc.source_file or sc.name}: {' and '.join(what)} at t = "
                                       f"{self.n * sc.time.dt:g} s; raise that bound in [voronoi]")

@@ -49,12 +49,12 @@ class Progress(Tracker):
     """
 
     def __init__(self, n_steps: int, enabled: bool | None = None, stream=None, label: str = "run",
-                 clock=time.perf_counter):
+                 clock=time.perf_counter, n_updates: int = 100):
         self.stream = stream or sys.stderr
         if enabled is None:
             enabled = self.stream.isatty() and not _ci()
         self.enabled = enabled
-        self.interval = max(1, n_steps // 100)
+        self.interval = max(1, n_steps // n_updates)
         self.label = label
         self.clock = clock
         self._phase = None
@@ -187,8 +187,15 @@ def capture(sim, b: int = 0) -> dict:
     }
 
 
+SHORT_RUN_NODE_UPDATES = 1e9  # about a second of stepping: below it the bar moves in 5 % steps
+
+
 def default_trackers(sim, quiet: bool = False, label: str = "run"):
-    return [Progress(sim.n_total, enabled=False if quiet else None, label=label),
+    # every update stops the run for a chunk's rows (0.2 ms each on the paper
+    # run: 100 updates made its 9.6 ms of stepping 30 ms, 20 make it 12.8)
+    work = sim.shape.B * sim.shape.nx * sim.shape.ny * sim.shape.substeps * sim.n_total
+    n_updates = 100 if work > SHORT_RUN_NODE_UPDATES else 20
+    return [Progress(sim.n_total, enabled=False if quiet else None, label=label, n_updates=n_updates),
             NaNCheck(interval=max(1, min(sim.n_total, 500)))]
 
 

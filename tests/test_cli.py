@@ -58,7 +58,18 @@ def test_vulkan_is_refused_in_one_line_before_any_work(tmp_path, how):
     assert r.returncode == 2, r.stderr[-2000:]
     lines = r.stderr.strip().splitlines()
     assert len(lines) == 1 and "does not run on Vulkan yet" in lines[0] and "--arch cpu" in lines[0], r.stderr
+    named = "--arch vulkan" if "--arch" in how else "TI_ARCH=vulkan"  # what the user typed
+    assert lines[0].startswith(f"error: {named}: "), lines[0]
     assert not (tmp_path / "o" / "series.csv").exists()
+
+
+def test_cuda_without_its_driver_falls_back_with_our_one_warning(tmp_path):
+    if _has_library("cuda"):
+        pytest.skip("a CUDA driver is installed here")
+    r = cli(["run", PAPER, *SHORT, "--out", str(tmp_path), "--arch", "cuda"])
+    assert r.returncode == 0, r.stderr[-2000:]
+    warns = [x for x in r.stderr.splitlines() if "warning" in x.lower() or "[W " in x]
+    assert len(warns) == 1 and "no CUDA driver (libcuda) found; running on the CPU" in warns[0], r.stderr
 
 
 @pytest.mark.parametrize("cmd", ["run", "paper", "sweep"])
@@ -80,6 +91,9 @@ def test_out_that_cannot_be_a_folder_is_refused_before_any_work(tmp_path, cmd, w
 def test_bench_out_that_is_a_folder_is_refused(tmp_path):
     r = cli(["bench", "--quick", "--out", str(tmp_path)], timeout=60)
     assert r.returncode == 2 and "is a folder; name a file" in r.stderr and "Traceback" not in r.stderr
+    (tmp_path / "f").write_text("")
+    r = cli(["bench", "--quick", "--out", str(tmp_path / "f" / "x.json")], timeout=60)
+    assert r.returncode == 2 and f"lies inside {tmp_path / 'f'}, which is a file; name a file in a folder" in r.stderr
 
 
 def test_fast_math_is_opt_in_and_recorded(tmp_path):

@@ -216,32 +216,6 @@ def load_initial_file(sc: Scenario) -> np.ndarray:
     return np.ascontiguousarray(f, dtype=np.float64)
 
 
-def initial_field(sc: Scenario) -> np.ndarray:
-    """rho at t = 0 as a NumPy array (nx, ny): the host twin of
-    engine.fill_initial, for the reference implementation and tests."""
-    nx, ny = sc.grid.nx, sc.grid.ny
-    ini = sc.initial
-    if ini.type == "zero":
-        f = np.zeros((nx, ny))
-    elif ini.type == "gaussian":
-        x = np.arange(nx)[:, None] * sc.hx
-        y = np.arange(ny)[None, :] * sc.hy
-        r2 = (x - ini.center[0]) ** 2 + (y - ini.center[1]) ** 2
-        f = ini.amplitude * np.exp(-r2 / (2 * ini.sigma ** 2))
-    else:
-        f = load_initial_file(sc)
-    # the boundary values hold from t = 0 (corner rule as in the stepping)
-    for side, sl in (("x0", (0, slice(None))), ("x1", (-1, slice(None)))):
-        s = getattr(sc.boundary, side)
-        if s.type == "dirichlet":
-            f[sl] = s.C
-    for side, sl in (("y0", (slice(None), 0)), ("y1", (slice(None), -1))):
-        s = getattr(sc.boundary, side)
-        if s.type == "dirichlet":
-            f[sl] = s.C
-    return f
-
-
 def sensor_stencil(sc: Scenario, q: np.ndarray):
     """Bilinear base node and fractions of each sensor (exact on nodes)."""
     fx = q[:, 0] / sc.hx

@@ -7,7 +7,7 @@ import pytest
 
 from taichi_mas import config
 from taichi_mas.simulation import Simulation
-from twins import step_field, trapezoid_mass
+from taichi_mas.reference import step_field, trapezoid_mass
 
 # One shape for most tests (31 x 31, no robots, no sensors, 2 sources) so that
 # the kernels compile once; unused sources have strength 0.
@@ -181,7 +181,7 @@ def test_stencil_matches_numpy_twin(precision, request):
         sim = Simulation(sc)
         n = 20
         sim.advance(n)
-        from taichi_mas.simulation import initial_field
+        from taichi_mas.reference import initial_field
 
         ref = initial_field(sc)
 

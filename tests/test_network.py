@@ -8,7 +8,7 @@ import taichi as ti
 
 from taichi_mas import config, engine, motion
 from taichi_mas.simulation import Simulation
-from twins import centroids, nearest_labels, repulsive_potential
+from taichi_mas.reference import centroids, nearest_labels, repulsive_potential
 
 CASES_SEED = 11  # the layouts of _cases(); a fresh generator per call, so no test's data depends on another's
 N_ROBOTS = 24

@@ -3,7 +3,7 @@
 The reference is written from docs/model.md with array slicing and Python loops;
 no kernel code is shared with the engine except the set-up geometry. Over a
 whole paper run the two agree to accumulated round-off (2.6e-15 relative on
-the sum of readings, positions equal, measured with fast-math off): the
+the sum of readings, 2.2e-16 on positions, measured with fast-math off): the
 reductions sum in different orders. The tolerance, 1e-12, still catches any
 change of the physics (a wrong ghost factor or release law moves these
 numbers by > 1e-4).

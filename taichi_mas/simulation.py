@@ -20,7 +20,7 @@ import taichi as ti
 from . import drivers, engine
 from . import params as I
 from .config import ConfigError, Scenario
-from .layouts import sensor_positions
+from .layouts import sensor_positions, sensor_stencil
 from .runtime import cache as runtime_cache
 from .runtime import current, real_dtype
 
@@ -214,22 +214,6 @@ def load_initial_file(sc: Scenario) -> np.ndarray:
     if not np.all(np.isfinite(f)):
         raise ConfigError(f"{sc.source_file}: initial.path {ini.path!r} holds NaN or inf values")
     return np.ascontiguousarray(f, dtype=np.float64)
-
-
-def sensor_stencil(sc: Scenario, q: np.ndarray):
-    """Bilinear base node and fractions of each sensor (exact on nodes)."""
-    fx = q[:, 0] / sc.hx
-    fy = q[:, 1] / sc.hy
-    i0 = np.clip(np.floor(fx + 1e-9).astype(np.int64), 0, sc.grid.nx - 2)
-    j0 = np.clip(np.floor(fy + 1e-9).astype(np.int64), 0, sc.grid.ny - 2)
-    tx = np.clip(fx - i0, 0.0, 1.0)
-    ty = np.clip(fy - j0, 0.0, 1.0)
-    # a sensor within round-off of a node reads that node exactly
-    tx[np.abs(tx) < 1e-9] = 0.0
-    ty[np.abs(ty) < 1e-9] = 0.0
-    tx[np.abs(tx - 1) < 1e-9] = 1.0
-    ty[np.abs(ty - 1) < 1e-9] = 1.0
-    return np.stack([i0, j0], 1).astype(np.int32), np.stack([tx, ty], 1)
 
 
 def engine_for(sc: Scenario, name: str | None = None) -> str:

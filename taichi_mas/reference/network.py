@@ -7,21 +7,15 @@ import math
 
 import numpy as np
 
+from ..layouts import sensor_stencil
 
-def bilinear_stencil(nx: int, ny: int, hx: float, hy: float, q: np.ndarray) -> tuple:
+
+def bilinear_stencil(sc, q: np.ndarray) -> tuple:
     """(i0, j0, tx, ty): the base node and fractions of each point q (n, 2)
-    between the four nodes around it (§5); a point on a node reads that node."""
-    fx, fy = q[:, 0] / hx, q[:, 1] / hy
-    # round-off of x / h just below a node index counts as on the node
-    i0 = np.clip(np.floor(fx + 1e-9), 0, nx - 2).astype(int)
-    j0 = np.clip(np.floor(fy + 1e-9), 0, ny - 2).astype(int)
-    tx = np.clip(fx - i0, 0.0, 1.0)
-    ty = np.clip(fy - j0, 0.0, 1.0)
-    tx[np.abs(tx) < 1e-9] = 0.0
-    ty[np.abs(ty) < 1e-9] = 0.0
-    tx[np.abs(tx - 1) < 1e-9] = 1.0
-    ty[np.abs(ty - 1) < 1e-9] = 1.0
-    return i0, j0, tx, ty
+    between the four nodes around it (§5): the set-up geometry of
+    :func:`taichi_mas.layouts.sensor_stencil`, which the engine uploads too."""
+    ij, tt = sensor_stencil(sc, q)
+    return ij[:, 0], ij[:, 1], tt[:, 0], tt[:, 1]
 
 
 def read_bilinear(rho: np.ndarray, stencil: tuple) -> np.ndarray:

@@ -26,7 +26,7 @@ def run(sc) -> dict:
     dt_s = dt / s
     rho = initial_field(sc)
     q = sensor_positions(sc)
-    stencil = bilinear_stencil(sc.grid.nx, sc.grid.ny, hx, hy, q)
+    stencil = bilinear_stencil(sc, q)
     geom = geometry(sc)
     p = np.array(sc.robot_positions, dtype=np.float64).reshape(-1, 2)
     n_r = len(p)

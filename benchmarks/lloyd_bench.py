@@ -203,7 +203,7 @@ def main(argv=None) -> int:
     flat = rows[-1]["taichi_s"] / rows[0]["taichi_s"]
     print(f"time at {rows[-1]['n_robots']} robots / time at {rows[0]['n_robots']}: {flat:.2f}")
     out = {"bench": "lloyd", "argv": sys.argv, "arch": rt.arch, "device": rt.device,
-           "versions": runtime.versions(), "threads": ti.lang.impl.current_cfg().cpu_max_num_threads,
+           "versions": runtime.versions(), "threads": runtime.taichi_config().cpu_max_num_threads,
            "python": platform.python_version(), "rows": rows, "slowdown_last_vs_first": flat}
     path = Path(a.out)
     path.parent.mkdir(parents=True, exist_ok=True)

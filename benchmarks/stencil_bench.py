@@ -76,7 +76,7 @@ def measure_stencil(n: int, precision: str = "f32", n_sub: int = 1, rounds: int 
     one-pass bound)."""
     import taichi as ti
 
-    from taichi_mas import engine, stencil
+    from taichi_mas import engine, runtime, stencil
     from taichi_mas.simulation import Simulation
 
     rt = _runtime(precision, arch)
@@ -119,7 +119,7 @@ def measure_stencil(n: int, precision: str = "f32", n_sub: int = 1, rounds: int 
             times[name].append(time.perf_counter() - t0)
             cpu[name] += time.process_time() - c0
     out = {"n": n, "precision": precision, "n_sub": n_sub, "arch": rt.arch, "device": rt.device,
-           "threads": ti.lang.impl.current_cfg().cpu_max_num_threads, "rounds": rounds}
+           "threads": runtime.taichi_config().cpu_max_num_threads, "rounds": rounds}
     nodes = n * n
     rate = {name: [nodes * work / dt for dt in times[name]] for name, (work, _) in methods.items()}
     for name in methods:

@@ -153,7 +153,7 @@ def init(arch: str | None = None, precision: str = "f64", seed: int = 0,
     _plain_source_positions(ti)
     with contextlib.redirect_stdout(io.StringIO()):  # Taichi prints "[Taichi] Starting on arch=..." each time
         ti.init(arch=target, **kw)
-    actual = _arch_name(ti.lang.impl.current_cfg().arch)
+    actual = _arch_name(taichi_config().arch)
     if arch != "cpu" and actual in ("x64", "arm64"):
         why = fallback_why or f"the {arch_t} backend could not start"
         warnings.warn(f"{where}: {why}; running on the CPU ({actual})", RuntimeWarning, stacklevel=2)
@@ -161,6 +161,15 @@ def init(arch: str | None = None, precision: str = "f64", seed: int = 0,
                        device=_device_name(actual), fast_math=fast_math)
     log.info("taichi initialised: %s", _current)
     return _current
+
+
+def taichi_config():
+    """Taichi's running configuration (arch, threads, bounds checks): read
+    through this one function, because Taichi 1.7 offers it only as a private
+    API (ti.lang.impl.current_cfg)."""
+    import taichi as ti
+
+    return ti.lang.impl.current_cfg()
 
 
 def _plain_source_positions(ti) -> None:

@@ -41,6 +41,7 @@ import taichi as ti
 
 from . import diffusion, engine, motion
 from . import params as I
+from .runtime import taichi_config
 
 W = 8  # nodes per vector block of the inner loop (one AVX2 register of f32)
 K_MAX = 16  # most substeps fused in one pass; sizes the ring buffers
@@ -509,7 +510,7 @@ def _blockings() -> "weakref.WeakKeyDictionary":
 def default_strip_rows(nx: int) -> int:
     """About 4 strips per thread (the pool balances them), but at least 8*K_MAX
     rows, so that recomputing 2k halo rows costs little."""
-    n_threads = max(ti.lang.impl.current_cfg().cpu_max_num_threads, 1)
+    n_threads = max(taichi_config().cpu_max_num_threads, 1)
     return max(8 * K_MAX, math.ceil(nx / (4 * n_threads)))
 
 
@@ -534,7 +535,7 @@ def pass_sizes(n_sub: int, max_fused: int) -> list[int]:
 def blocking_pays(st, n_sub: int) -> bool:
     """Fuse when there are substeps to fuse, the field is larger than a cache
     and the arch is a CPU (a strip's serial wavefront suits a core, not a GPU)."""
-    arch = ti.lang.impl.current_cfg().arch
+    arch = taichi_config().arch
     return n_sub > 1 and st.nx * st.ny >= MIN_BLOCK_NODES and arch in (ti.x64, ti.arm64)
 
 
@@ -575,7 +576,7 @@ def advance_field(st, p: int, t0: float, n_sub: int, dt_s: float, max_fused: int
     With Taichi's bounds checks on, the plain path (the flat row view would
     trip them).
     """
-    if ti.lang.impl.current_cfg().check_out_of_bound:
+    if taichi_config().check_out_of_bound:
         for sub in range(n_sub):
             engine.substep_parallel(st, (p + sub) % 2, t0 + sub * dt_s)
         return

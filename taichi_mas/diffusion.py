@@ -43,6 +43,71 @@ def fixed_value(P: ti.template(), IP: ti.template(), b, i, j, nx, ny):
     return fixed, val
 
 
+# --- the boundary rule of docs/model.md §3, for both field paths -------------------
+# (diffuse_row here; stencil.update_row and stencil.y_ends for large grids)
+
+@ti.func
+def side_value(P: ti.template(), b, side, real: ti.template()):
+    """C of a Dirichlet side, in the field's precision."""
+    return ti.cast(P[b, I.BC_C + 3 * side], real)
+
+
+@ti.func
+def robin_ghost(P: ti.template(), b, side, h, real: ti.template()):
+    """(g, a): the ghost node beyond a Robin side is rho_inner + g + a rho_b,
+    g = 2h C1 and a = 2h C2 (d rho/dn = C1 + C2 rho by central differences)."""
+    return ti.cast(2.0 * h * P[b, I.BC_C1 + 3 * side], real), ti.cast(2.0 * h * P[b, I.BC_C2 + 3 * side], real)
+
+
+@ti.func
+def x_ghost(P: ti.template(), b, i, nx, real: ti.template()):
+    """(gx, ax) of row i: the x ghost terms at i = 0 and nx-1, zero inside."""
+    hx = P[b, I.HX]
+    gx = ti.cast(0.0, real)
+    ax = ti.cast(0.0, real)
+    if i == 0:
+        gx, ax = robin_ghost(P, b, X0, hx, real)
+    if i == nx - 1:
+        gx, ax = robin_ghost(P, b, X1, hx, real)
+    return gx, ax
+
+
+@ti.func
+def x_fixed_row(IP: ti.template(), b, i, nx):
+    """Row i is a Dirichlet x side (its nodes hold C but where a Dirichlet y side wins)."""
+    return (i == 0 and is_dirichlet(IP, b, X0)) or (i == nx - 1 and is_dirichlet(IP, b, X1))
+
+
+@ti.func
+def edge_node(c, xm, xp, gx, ax, ym, yp, cx, cy):
+    """One node of rows 0 or nx-1 (j inside): explicit Euler with the x ghost
+    terms folded in, so the row loop has no branch."""
+    lap_x = xm + xp + gx + ax * c - 2 * c
+    lap_y = ym + yp - 2 * c
+    return c + cx * lap_x + cy * lap_y
+
+
+@ti.func
+def y_end_node(P: ti.template(), IP: ti.template(), b, e, c, xm, xp, yn, gx, ax, cx, cy, x_fixed, i,
+               real: ti.template()):
+    """Node j = 0 (e = 0) or ny-1 (e = 1) of row i after the substep, from its
+    value c, its x neighbours xm, xp and its y neighbour yn inside: a
+    Dirichlet y side wins over everything (corners included), then a
+    Dirichlet x side, else the Robin ghost in y (and in x at i = 0, nx-1)."""
+    side = Y0 if e == 0 else Y1
+    out = ti.cast(0.0, real)
+    if is_dirichlet(IP, b, side):
+        out = side_value(P, b, side, real)
+    elif not x_fixed:
+        gy, ay = robin_ghost(P, b, side, P[b, I.HY], real)
+        lap_x = xm + xp + gx + ax * c - 2 * c
+        lap_y = 2 * yn + gy + ay * c - 2 * c
+        out = c + cx * lap_x + cy * lap_y
+    else:
+        out = side_value(P, b, X0 if i == 0 else X1, real)
+    return out
+
+
 @ti.func
 def diffuse_row(rho: ti.template(), P: ti.template(), IP: ti.template(), b, p, i):
     """Row i of one substep: rho[b, 1-p, i, :] from rho[b, p, :, :].
@@ -61,26 +126,19 @@ def diffuse_row(rho: ti.template(), P: ti.template(), IP: ti.template(), b, p, i
     hy = P[b, I.HY]
     cx = ti.cast(k * dt_s / (hx * hx), real)
     cy = ti.cast(k * dt_s / (hy * hy), real)
-    # The x-neighbours of this row. On a Robin side the missing neighbour is
-    # the ghost rho_(inner) + 2h(C1 + C2 rho): a constant plus a multiple of
-    # the centre value, folded into (gx, ax) so the inner loop has no branch.
+    # the x-neighbours of this row; at a side the missing one is the ghost
+    # (the inner neighbour again, plus x_ghost's terms)
     im = i - 1
     ip = i + 1
-    gx = ti.cast(0.0, real)
-    ax = ti.cast(0.0, real)
     if i == 0:
         im = 1
-        gx = ti.cast(2.0 * hx * P[b, I.BC_C1 + 3 * X0], real)
-        ax = ti.cast(2.0 * hx * P[b, I.BC_C2 + 3 * X0], real)
     if i == nx - 1:
         ip = nx - 2
-        gx = ti.cast(2.0 * hx * P[b, I.BC_C1 + 3 * X1], real)
-        ax = ti.cast(2.0 * hx * P[b, I.BC_C2 + 3 * X1], real)
-    x_fixed = (i == 0 and is_dirichlet(IP, b, X0)) or (i == nx - 1 and is_dirichlet(IP, b, X1))
+    gx, ax = x_ghost(P, b, i, nx, real)
+    x_fixed = x_fixed_row(IP, b, i, nx)
     mass = ti.f64(0.0)
     if x_fixed:
-        side = X0 if i == 0 else X1
-        cval = ti.cast(P[b, I.BC_C + 3 * side], real)
+        cval = side_value(P, b, X0 if i == 0 else X1, real)
         for j in range(1, ny - 1):
             mass += ti.cast(rho[b, p, i, j], ti.f64)
             rho[b, q, i, j] = cval
@@ -88,26 +146,14 @@ def diffuse_row(rho: ti.template(), P: ti.template(), IP: ti.template(), b, p, i
         for j in range(1, ny - 1):
             c = rho[b, p, i, j]
             mass += ti.cast(c, ti.f64)
-            lap_x = rho[b, p, im, j] + rho[b, p, ip, j] + gx + ax * c - 2 * c
-            lap_y = rho[b, p, i, j - 1] + rho[b, p, i, j + 1] - 2 * c
-            rho[b, q, i, j] = c + cx * lap_x + cy * lap_y
-    # the two y-ends of the row (Dirichlet there wins over everything)
-    for e in ti.static(range(2)):
+            rho[b, q, i, j] = edge_node(c, rho[b, p, im, j], rho[b, p, ip, j], gx, ax,
+                                        rho[b, p, i, j - 1], rho[b, p, i, j + 1], cx, cy)
+    for e in ti.static(range(2)):  # the two y-ends of the row
         j = 0 if e == 0 else ny - 1
         jn = 1 if e == 0 else ny - 2
-        side = Y0 if e == 0 else Y1
         mass += 0.5 * ti.cast(rho[b, p, i, j], ti.f64)
-        if is_dirichlet(IP, b, side):
-            rho[b, q, i, j] = ti.cast(P[b, I.BC_C + 3 * side], real)
-        elif not x_fixed:
-            c = rho[b, p, i, j]
-            gy = ti.cast(2.0 * hy * P[b, I.BC_C1 + 3 * side], real)
-            ay = ti.cast(2.0 * hy * P[b, I.BC_C2 + 3 * side], real)
-            lap_x = rho[b, p, im, j] + rho[b, p, ip, j] + gx + ax * c - 2 * c
-            lap_y = 2 * rho[b, p, i, jn] + gy + ay * c - 2 * c
-            rho[b, q, i, j] = c + cx * lap_x + cy * lap_y
-        elif x_fixed:
-            rho[b, q, i, j] = ti.cast(P[b, I.BC_C + 3 * (X0 if i == 0 else X1)], real)
+        rho[b, q, i, j] = y_end_node(P, IP, b, e, rho[b, p, i, j], rho[b, p, im, j], rho[b, p, ip, j],
+                                     rho[b, p, i, jn], gx, ax, cx, cy, x_fixed, i, real)
     if i == 0 or i == nx - 1:
         mass *= 0.5
     return mass

@@ -161,25 +161,16 @@ def interior_pair(src: ti.template(), ra, rb, rc, rd, dst: ti.template(), ob, oc
 
 @ti.func
 def y_ends(src: ti.template(), rm, rc, rp, dst: ti.template(), ro, P: ti.template(), IP: ti.template(), b,
-           cx, cy, gx, ax, x_fixed):
-    """Nodes j = 0 and ny-1 of a row: Dirichlet there wins over everything,
-    else the Robin ghost node in y (and in x at i = 0, nx-1: gx, ax)."""
+           cx, cy, gx, ax, x_fixed, i):
+    """Nodes j = 0 and ny-1 of row i: :func:`diffusion.y_end_node` (the
+    boundary rule shared with the small-grid path)."""
     real = dst.dtype
     ny = ti.static(dst.shape[3])
-    hy = P[b, I.HY]
     for e in ti.static(range(2)):
         j = 0 if e == 0 else ny - 1
         jn = 1 if e == 0 else ny - 2
-        side = diffusion.Y0 if e == 0 else diffusion.Y1
-        if diffusion.is_dirichlet(IP, b, side):
-            dst[0, 0, ro, j] = ti.cast(P[b, I.BC_C + 3 * side], real)
-        elif not x_fixed:
-            c = src[0, 0, rc, j]
-            gy = ti.cast(2.0 * hy * P[b, I.BC_C1 + 3 * side], real)
-            ay = ti.cast(2.0 * hy * P[b, I.BC_C2 + 3 * side], real)
-            lap_x = src[0, 0, rm, j] + src[0, 0, rp, j] + gx + ax * c - 2 * c
-            lap_y = 2 * src[0, 0, rc, jn] + gy + ay * c - 2 * c
-            dst[0, 0, ro, j] = c + cx * lap_x + cy * lap_y
+        dst[0, 0, ro, j] = diffusion.y_end_node(P, IP, b, e, src[0, 0, rc, j], src[0, 0, rm, j], src[0, 0, rp, j],
+                                                src[0, 0, rc, jn], gx, ax, cx, cy, x_fixed, i, real)
 
 
 @ti.func
@@ -200,31 +191,19 @@ def update_row(src: ti.template(), rm, rc, rp, dst: ti.template(), ro, P: ti.tem
     rp = _clamp(rp, 0, n_rows(src) - 1)
     ro = _clamp(ro, 0, n_rows(dst) - 1)
     cx, cy = coefficients(P, b, real)
-    hx = P[b, I.HX]
-    gx = ti.cast(0.0, real)
-    ax = ti.cast(0.0, real)
-    if i == 0:
-        gx = ti.cast(2.0 * hx * P[b, I.BC_C1 + 3 * diffusion.X0], real)
-        ax = ti.cast(2.0 * hx * P[b, I.BC_C2 + 3 * diffusion.X0], real)
-    if i == nx - 1:
-        gx = ti.cast(2.0 * hx * P[b, I.BC_C1 + 3 * diffusion.X1], real)
-        ax = ti.cast(2.0 * hx * P[b, I.BC_C2 + 3 * diffusion.X1], real)
-    x_fixed = ((i == 0 and diffusion.is_dirichlet(IP, b, diffusion.X0))
-               or (i == nx - 1 and diffusion.is_dirichlet(IP, b, diffusion.X1)))
+    gx, ax = diffusion.x_ghost(P, b, i, nx, real)
+    x_fixed = diffusion.x_fixed_row(IP, b, i, nx)
     if x_fixed:
-        side = diffusion.X0 if i == 0 else diffusion.X1
-        cval = ti.cast(P[b, I.BC_C + 3 * side], real)
-        for j in range(ny):
+        cval = diffusion.side_value(P, b, diffusion.X0 if i == 0 else diffusion.X1, real)
+        for j in range(1, ny - 1):
             dst[0, 0, ro, j] = cval
     elif i == 0 or i == nx - 1:
         for j in range(1, ny - 1):
-            c = src[0, 0, rc, j]
-            lap_x = src[0, 0, rm, j] + src[0, 0, rp, j] + gx + ax * c - 2 * c
-            lap_y = src[0, 0, rc, j - 1] + src[0, 0, rc, j + 1] - 2 * c
-            dst[0, 0, ro, j] = c + cx * lap_x + cy * lap_y
+            dst[0, 0, ro, j] = diffusion.edge_node(src[0, 0, rc, j], src[0, 0, rm, j], src[0, 0, rp, j], gx, ax,
+                                                   src[0, 0, rc, j - 1], src[0, 0, rc, j + 1], cx, cy)
     else:
         interior(src, rm, rc, rp, dst, ro, cx, cy, opaque_zero(IP, b))
-    y_ends(src, rm, rc, rp, dst, ro, P, IP, b, cx, cy, gx, ax, x_fixed)
+    y_ends(src, rm, rc, rp, dst, ro, P, IP, b, cx, cy, gx, ax, x_fixed, i)
 
 
 @ti.func
@@ -242,8 +221,8 @@ def update_pair(src: ti.template(), ra, rb, rc, rd, dst: ti.template(), ob, oc, 
     cx, cy = coefficients(P, b, real)
     interior_pair(src, ra, rb, rc, rd, dst, ob, oc, cx, cy, opaque_zero(IP, b))
     zero = ti.cast(0.0, real)
-    y_ends(src, ra, rb, rc, dst, ob, P, IP, b, cx, cy, zero, zero, False)
-    y_ends(src, rb, rc, rd, dst, oc, P, IP, b, cx, cy, zero, zero, False)
+    y_ends(src, ra, rb, rc, dst, ob, P, IP, b, cx, cy, zero, zero, False, 1)  # interior rows: i only
+    y_ends(src, rb, rc, rd, dst, oc, P, IP, b, cx, cy, zero, zero, False, 1)  # matters on an x side
 
 
 @ti.func

@@ -106,25 +106,34 @@ def field_mass(st: ti.template(), b, p):
 
 
 @ti.func
+def point_source(st: ti.template(), b, k, t):
+    """(rate, x, y) of point k at time t (docs/model.md §4): k < n_sources a
+    disturbance, A(t) at its place on its path; then the actuators, minus the
+    release rate at each robot. Both field paths add the points in this order."""
+    a = ti.f64(0.0)
+    x = ti.f64(0.0)
+    y = ti.f64(0.0)
+    if k < st.n_sources:
+        a = diffusion.source_rate(st.src, b, k, t)
+        if a != 0.0:
+            pos, _ = motion.path_state(st.src_wp, st.src_nwp, st.src[b, k, I.S_SPEED], b, k, t)
+            x = pos[0]
+            y = pos[1]
+    else:
+        r = k - st.n_sources
+        a = -st.release[b, r]
+        x = st.pos[b, r, 0]
+        y = st.pos[b, r, 1]
+    return a, x, y
+
+
+@ti.func
 def add_sources(st: ti.template(), b, q, t):
     """Disturbances at time t (start of the substep) and the actuators."""
     dt_s = st.P[b, I.DT_S]
     # one loop over sources then actuators, so the splat is compiled once
     for k in range(st.n_sources + st.n_robots):
-        a = ti.f64(0.0)
-        x = ti.f64(0.0)
-        y = ti.f64(0.0)
-        if k < st.n_sources:
-            a = diffusion.source_rate(st.src, b, k, t)
-            if a != 0.0:
-                pos, _ = motion.path_state(st.src_wp, st.src_nwp, st.src[b, k, I.S_SPEED], b, k, t)
-                x = pos[0]
-                y = pos[1]
-        else:
-            r = k - st.n_sources
-            a = -st.release[b, r]
-            x = st.pos[b, r, 0]
-            y = st.pos[b, r, 1]
+        a, x, y = point_source(st, b, k, t)
         if a != 0.0:
             diffusion.splat(st.rho, st.P, st.IP, b, q, x, y, a * dt_s)
 

@@ -39,7 +39,7 @@ import weakref
 
 import taichi as ti
 
-from . import diffusion, engine, motion
+from . import diffusion, engine
 from . import params as I
 from .runtime import taichi_config
 
@@ -351,16 +351,10 @@ def build_splats(st: ti.template(), bl: ti.template(), b, k, times: ti.template(
     bl.n_entries[b] = 0
     dt_s = st.P[b, I.DT_S]
     for s in range(k):
-        t = times[s]
-        for q in range(st.n_sources):
-            a = diffusion.source_rate(st.src, b, q, t)
+        for q in range(st.n_sources + st.n_robots):
+            a, x, y = engine.point_source(st, b, q, times[s])
             if a != 0.0:
-                pos, _ = motion.path_state(st.src_wp, st.src_nwp, st.src[b, q, I.S_SPEED], b, q, t)
-                push_splat(st, bl, b, s, pos[0], pos[1], a * dt_s)
-        for r in range(st.n_robots):
-            u = st.release[b, r]
-            if u != 0.0:
-                push_splat(st, bl, b, s, st.pos[b, r, 0], st.pos[b, r, 1], -u * dt_s)
+                push_splat(st, bl, b, s, x, y, a * dt_s)
     # counted at key + 1, after the prefix sum key_start[key + 1] is the end of
     # key; the backward scatter moves it to the start of key and keeps the
     # order of entries with equal keys (the plain path's order of additions)

@@ -93,16 +93,12 @@ def integrate(p, v, f, dt, Lx, Ly):
     """Semi-implicit Euler and the domain clamp of docs/model.md §8."""
     v_new = v + f * dt
     p_new = p + v_new * dt
-    if p_new[0] < 0.0:
-        p_new[0] = 0.0
-        v_new[0] = ti.max(v_new[0], 0.0)
-    if p_new[0] > Lx:
-        p_new[0] = Lx
-        v_new[0] = ti.min(v_new[0], 0.0)
-    if p_new[1] < 0.0:
-        p_new[1] = 0.0
-        v_new[1] = ti.max(v_new[1], 0.0)
-    if p_new[1] > Ly:
-        p_new[1] = Ly
-        v_new[1] = ti.min(v_new[1], 0.0)
+    L = ti.Vector([Lx, Ly])
+    for a in ti.static(range(2)):  # a wall stops the motion into it, not along it
+        if p_new[a] < 0.0:
+            p_new[a] = 0.0
+            v_new[a] = ti.max(v_new[a], 0.0)
+        if p_new[a] > L[a]:
+            p_new[a] = L[a]
+            v_new[a] = ti.min(v_new[a], 0.0)
     return p_new, v_new

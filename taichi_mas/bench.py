@@ -34,6 +34,7 @@ import tempfile
 import time
 from pathlib import Path
 
+from .budget import size_text
 from .configs import path as config_path
 
 
@@ -201,12 +202,6 @@ def run(quick: bool, arch: str | None, log=print) -> list[dict]:
     return [{"row": "environment", **env}] + rows
 
 
-def _size(n: float) -> str:
-    from .budget import _size as size
-
-    return size(n)
-
-
 def line(r: dict) -> str:
     k = r["row"]
     if k == "paper":
@@ -245,7 +240,7 @@ def line(r: dict) -> str:
     if k == "memory":
         grow = f"; above the {31}^2 run {r['growth_over_fields']:.2f}x the fields' growth" if "growth_over_fields" in r else ""
         return (f"memory, field-only {r['n']}^2 {r['precision']} run: peak RSS {r['peak_rss_bytes'] / 2 ** 20:.0f} MiB, "
-                f"fields {_size(r['field_bytes'])} ({r['peak_over_fields']:.3g}x), budget estimate "
+                f"fields {size_text(r['field_bytes'])} ({r['peak_over_fields']:.3g}x), budget estimate "
                 f"{r['estimate_bytes'] / 2 ** 20:.0f} MiB ({r['peak_over_estimate']:.2f}x){grow}")
     if k == "batch":
         return (f"batch B={r['B']}: {r['batch_steps_per_s']:.3g} scenario-steps/s vs one by one "

@@ -74,12 +74,12 @@ class Budget:
 
     def _largest(self) -> str:
         top = sorted(self.parts.items(), key=lambda kv: -kv[1])
-        return ", ".join(f"{k} {_size(v)}" for k, v in top if v >= 0.005 * self.total)
+        return ", ".join(f"{k} {size_text(v)}" for k, v in top if v >= 0.005 * self.total)
 
     def describe(self) -> str:
         """Two lines for `taichi-mas check`."""
-        avail = f" of {_size(self.available)} {self.available_what}" if self.available is not None else ""
-        return (f"memory  about {_size(self.total)} in {self.precision}{avail} ({self._largest()})\n"
+        avail = f" of {size_text(self.available)} {self.available_what}" if self.available is not None else ""
+        return (f"memory  about {size_text(self.total)} in {self.precision}{avail} ({self._largest()})\n"
                 f"work    {self.node_updates:.3g} node-updates ({self.members} member(s) x {self.nodes:,} nodes "
                 f"x {self.steps:,} steps x {self.substeps} substep(s)), about {_duration(self.seconds)} at "
                 f"{self.rate / 1e9:.2g} G node-updates/s ({self.rate_what})")
@@ -92,8 +92,8 @@ class Budget:
         if self.available is not None and self.total > self.available:
             big = max(self.parts.items(), key=lambda kv: kv[1])[0]
             raise BudgetError(
-                f"{self.where}: this run needs about {_size(self.total)} of memory in {self.precision} "
-                f"({self.nodes:,} nodes: {self._largest()}), {self.available_what} has {_size(self.available)}; "
+                f"{self.where}: this run needs about {size_text(self.total)} of memory in {self.precision} "
+                f"({self.nodes:,} nodes: {self._largest()}), {self.available_what} has {size_text(self.available)}; "
                 f"{FIXES.get(big, FIXES['fields'])}")
         return self
 
@@ -126,7 +126,8 @@ def combine(budgets: list[Budget]) -> Budget:
     shapes = {}
     for b in budgets:
         shapes.setdefault(b.shape, b.parts["fields"])
-    parts = {k: max(b.parts.get(k, 0) for b in budgets) for b in budgets for k in b.parts}
+    keys = {k for b in budgets for k in b.parts}
+    parts = {k: max(b.parts.get(k, 0) for b in budgets) for k in keys}
     parts["fields"] = sum(shapes.values())
     return replace(first, parts=parts, node_updates=sum(b.node_updates for b in budgets),
                    members=sum(b.members for b in budgets))
@@ -184,11 +185,11 @@ def estimate(scenarios: Scenario | list[Scenario], precision: str = "f64", rende
                           + B * R * (SUP_SLOTS * 4 + 4 * 8 * COMBINE_PARTS + 5 * 4)
                           + B * (4 * S if gabriel else 0) + math.ceil(S / SENSOR_BLOCK) * 32)
     if name == "parallel" and sc.substeps > 1 and sc.run.fuse_substeps > 1:
-        from .stencil import K_MAX, MIN_BLOCK_NODES, RING
+        from .stencil import MIN_BLOCK_NODES, default_strip_rows, ring_elements
 
-        if nodes >= MIN_BLOCK_NODES:
-            rows = max(8 * K_MAX, math.ceil(nx / (4 * (os.cpu_count() or 1))))
-            parts["blocking rings"] = B * math.ceil(nx / rows) * K_MAX * (RING + 2) * ny * rb
+        if nodes >= MIN_BLOCK_NODES:  # where stencil.blocking_pays (on a CPU)
+            rows = default_strip_rows(nx, os.cpu_count())
+            parts["blocking rings"] = ring_elements(B, nx, ny, rows) * rb
     n_cols = eng.n_columns(R)
     # every row is kept on the host (sim.rows), and member 0's are joined once more for its files
     parts["rows kept"] = (B + 1) * (sc.n_steps + 1) * n_cols * 8
@@ -281,7 +282,8 @@ def measured_rate(precision: str, nodes: int, substeps: int) -> tuple[float, str
     return DEFAULT_RATE[precision], "a default; `taichi-mas bench` measures this machine's rate"
 
 
-def _size(n: float) -> str:
+def size_text(n: float) -> str:
+    """Bytes in binary units, 3 digits."""
     for unit, k in (("TiB", 2 ** 40), ("GiB", 2 ** 30), ("MiB", 2 ** 20), ("KiB", 2 ** 10)):
         if n >= k:
             return f"{n / k:.3g} {unit}"
@@ -298,4 +300,5 @@ def _duration(s: float) -> str:
     return f"{s / 86400:.3g} days"
 
 
-__all__ = ["Budget", "BudgetError", "estimate", "available_memory", "measured_rate", "PROCESS_BYTES"]
+__all__ = ["Budget", "BudgetError", "estimate", "combine", "available_memory", "measured_rate", "size_text",
+           "PROCESS_BYTES"]

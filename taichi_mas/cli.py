@@ -201,9 +201,7 @@ def _dispatch(args) -> int:
             print(one_screen(res.summary, res.run_info, out, res.files))
         return 0
     if args.cmd == "paper":
-        from .paper import reproduce
-
-        from .paper import check_paper_config
+        from .paper import check_paper_config, reproduce, variants
 
         if args.config is None:
             from .runner import shown_path
@@ -211,8 +209,6 @@ def _dispatch(args) -> int:
             args.config = shown_path(PAPER_CONFIG)
         sc = cfg.load(args.config, args.overrides)
         check_paper_config(sc, args.overrides)
-        from .paper import variants
-
         _budget([[v] for v in variants(sc).values()], args.precision, render=not args.no_render)
         if not args.calibrate:  # which writes nothing
             prepare_out(args.out)

@@ -17,6 +17,9 @@ from pathlib import Path
 from typing import Any
 
 INF = math.inf
+# k dt_s (1/hx^2 + 1/hy^2) the automatic substeps keep to: below the explicit
+# scheme's limit 1/2, with a margin (docs/model.md §2)
+STABLE_NUMBER = 0.45
 
 
 class ConfigError(ValueError):
@@ -222,7 +225,7 @@ class Scenario:
 
     def stable_substeps(self) -> int:
         """Smallest s with k*(dt/s)*(1/hx^2+1/hy^2) <= 0.45 (docs/model.md §2)."""
-        return max(1, math.ceil(self.stability_number() / 0.45 - 1e-12))
+        return max(1, math.ceil(self.stability_number() / STABLE_NUMBER - 1e-12))
 
     @property
     def substeps(self) -> int:
@@ -539,9 +542,10 @@ def validate(sc: Scenario) -> None:
     _positive(s, "diffusion.k", sc.diffusion.k, allow_zero=True)
     _int_range(s, "time.substeps", sc.time.substeps, 0, why=" (0 = automatic)")
     lam = sc.stability_number()
-    if not math.isfinite(lam) or lam / 0.45 > MAX_INDEX:
+    if not math.isfinite(lam) or lam / STABLE_NUMBER > MAX_INDEX:
         raise ConfigError(f"{s}: diffusion.k = {sc.diffusion.k:g} with time.dt = {sc.time.dt:g} and h = "
-                          f"{sc.hx:.3g} x {sc.hy:.3g} would need {lam / 0.45:.3g} substeps per step for stability "
+                          f"{sc.hx:.3g} x {sc.hy:.3g} would need {lam / STABLE_NUMBER:.3g} substeps per step for "
+                          "stability "
                           f"(k dt_s (1/hx^2 + 1/hy^2) <= 0.45, docs/model.md §2), more than {MAX_INDEX:,}; use a "
                           "smaller diffusion.k or time.dt, or a coarser grid",
                           key=("diffusion.k", "time.dt", "grid.nx", "grid.ny", "grid.Lx", "grid.Ly"))

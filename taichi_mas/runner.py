@@ -133,8 +133,7 @@ def run_scenario(sc: cfg.Scenario, out: str | Path | None = None, quiet: bool = 
             save_snapshots(out / "snapshots.npz", sim, snaps.saved)
         else:  # render.snapshots = []: none, and none of an earlier run left to be read with this one
             (out / "snapshots.npz").unlink(missing_ok=True)
-        summary_files = ["series.csv", "summary.json", "run_info.json"] + (["snapshots.npz"] if snaps.saved else [])
-        res.files = summary_files
+        res.files = ["series.csv", "summary.json", "run_info.json"] + (["snapshots.npz"] if snaps.saved else [])
         metrics.write_json(out / "summary.json", summary)
         metrics.write_json(out / "run_info.json", info)
     return res

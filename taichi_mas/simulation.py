@@ -128,9 +128,9 @@ class State:
         self.noisy = sh.noisy
         self.max_overlap, self.max_neighbours = sh.max_overlap, sh.max_neighbours
         self.block = SENSOR_BLOCK
-        self.n_blocks = max(1, math.ceil(sh.n_sensors / SENSOR_BLOCK))
         for name, (dtype, shape) in self.specs(sh).items():
             setattr(self, name, ti.field(types[dtype], shape=shape))
+        self.n_blocks = self.block_acc.shape[1]
 
     @classmethod
     def get(cls, sh: Shape) -> "State":

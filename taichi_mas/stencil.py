@@ -480,11 +480,17 @@ def _blockings() -> "weakref.WeakKeyDictionary":
     return cache("blocking", weakref.WeakKeyDictionary)
 
 
-def default_strip_rows(nx: int) -> int:
+def default_strip_rows(nx: int, n_threads: int | None = None) -> int:
     """About 4 strips per thread (the pool balances them), but at least 8*K_MAX
-    rows, so that recomputing 2k halo rows costs little."""
-    n_threads = max(taichi_config().cpu_max_num_threads, 1)
+    rows, so that recomputing 2k halo rows costs little. n_threads: Taichi's
+    CPU threads (None: the running runtime's)."""
+    n_threads = max(n_threads or taichi_config().cpu_max_num_threads, 1)
     return max(8 * K_MAX, math.ceil(nx / (4 * n_threads)))
+
+
+def ring_elements(B: int, nx: int, ny: int, strip_rows: int) -> int:
+    """Elements of a Blocking's ring and halo fields (sized as in Blocking)."""
+    return B * math.ceil(nx / strip_rows) * K_MAX * (RING + 2) * ny
 
 
 def blocking_for(st, strip_rows: int | None = None) -> Blocking:

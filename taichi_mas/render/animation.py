@@ -122,6 +122,7 @@ class FrameRecorder(Tracker):
         self.norm: cm.Norm | None = None
         self.scene: raster.Scene | None = None
         self.pending: list = []  # (frame, trail counts, view) before the range is fixed
+        self.pending_bytes = 0  # of the views in pending
         self.encoded: list = []  # palette indices per frame (gif)
         self.max_abs = 0.0
         self.numbers: list[tuple] = []  # (t, sum of readings, safe share) of each frame, as printed
@@ -232,7 +233,8 @@ class FrameRecorder(Tracker):
             self.numbers.append((frame.t, frame.sensor_sum, frame.safe_fraction))
             if self.norm is None:
                 self.pending.append((frame, n_trail, view))
-                if sum(v.nbytes for _, _, v in self.pending) > BUFFER_BYTES:
+                self.pending_bytes += view.nbytes
+                if self.pending_bytes > BUFFER_BYTES:
                     self.fixed_early = True
                     self._fix_range(after_run=False)
             else:
@@ -275,7 +277,7 @@ class FrameRecorder(Tracker):
 
             print(f"render: colour range fixed at +-{self.norm.vmax:g} from the first {len(self.pending)} frames "
                   f"(they outgrew {BUFFER_BYTES >> 20} MB); set render.vmax to choose it", file=sys.stderr)
-        pending, self.pending = self.pending, []
+        pending, self.pending, self.pending_bytes = self.pending, [], 0
         if not pending:
             return
         drawn = {}

@@ -181,9 +181,15 @@ def estimate(scenarios: Scenario | list[Scenario], precision: str = "f64", rende
 
         sx, sy = tile_split(S, R)
         T = R * sx * sy
-        parts["tiles"] = (4 * S + B * T * (TILE_SLOTS * (3 * 8 + 4 + 4) + 4 * 4)
+        # the lists (cand, or gcand with Gabriel cells) and their per-entry partial sums (3 f64, a count)
+        entries = B * T * (8 if gabriel else TILE_SLOTS + 1)
+        parts["tiles"] = (4 * S + B * T * (TILE_SLOTS * 4 + 4 * 4) + entries * (3 * 8 + 4)
                           + B * R * (SUP_SLOTS * 4 + 4 * 8 * COMBINE_PARTS + 5 * 4)
                           + B * (4 * S if gabriel else 0) + math.ceil(S / SENSOR_BLOCK) * 32)
+    if name == "gpu":
+        from .drivers.gpu import GPUFields
+
+        parts["GPU driver's sorts"] = GPUFields.bytes(sh)
     if name == "parallel" and sc.substeps > 1 and sc.run.fuse_substeps > 1:
         from .stencil import MIN_BLOCK_NODES, default_strip_rows, ring_elements
 

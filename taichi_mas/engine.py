@@ -11,12 +11,12 @@ and read-back. The order of a step is decided in taichi_mas/drivers/ only
 The drivers agree to round-off, not bit for bit (tests/test_field.py: 1e-15
 on the field): their sums run in different orders (serial per member in the
 fused driver; per sensor block, tile and band in the parallel one; per block
-and per cell list in the GPU one). Each driver alone repeats its numbers run
-to run, except the parallel one where a tile's robot list outgrows
-binning.TILE_SLOTS and its extra robots' sums go through f64 atomics.
+and per tree of the sorted cell lists in the GPU one). Each driver alone
+repeats its numbers run to run: none adds floats with atomics.
 """
 
 
+import numpy as np
 import taichi as ti
 
 from . import cells, diffusion, fmath, motion
@@ -76,6 +76,17 @@ def is_active(st: ti.template(), b, n):
 @ti.func
 def control_due(st: ti.template(), b, n):
     return is_active(st, b, n) and n % st.ipar[b].period_steps == 0
+
+
+def control_schedule(st) -> tuple:
+    """(react_step, period_steps) of every member, read back once, for :func:`due_any`."""
+    return st.ipar.react_step.to_numpy(), st.ipar.period_steps.to_numpy()
+
+
+def due_any(schedule: tuple, n: int) -> bool:
+    """control_due for some member at step n (the kernels then decide per member)."""
+    react, period = schedule
+    return bool(np.any((n >= react) & (n % np.maximum(period, 1) == 0)))
 
 
 @ti.func
@@ -160,9 +171,15 @@ def point_source(st: ti.template(), b, k, t):
 @ti.func
 def add_sources(st: ti.template(), b, q, t):
     """Disturbances at time t (start of the substep) and the actuators."""
+    add_points(st, b, q, t, 0, st.n_sources + st.n_robots)
+
+
+@ti.func
+def add_points(st: ti.template(), b, q, t, lo, hi):
+    """Points lo .. hi-1 of point_source's order, one after the other."""
     dt_s = st.par[b].dt_s
     # one loop over sources then actuators, so the splat is compiled once
-    for k in range(st.n_sources + st.n_robots):
+    for k in range(lo, hi):
         a, x, y = point_source(st, b, k, t)
         if a != 0.0:
             diffusion.splat(st.rho, st.par, st.bc, b, q, x, y, a * dt_s)

@@ -36,6 +36,20 @@ def test_fields_part_is_what_the_simulation_allocates():
     assert estimate(sc, "f64", render=False).parts["fields"] == field_bytes(sim.st)
 
 
+@pytest.mark.parametrize("sets", [["voronoi.model=gabriel", "robots.layout=random", "robots.count=9"],
+                                  ["robots.layout=grid", "robots.count=100"]])
+def test_gpu_driver_part_is_what_the_driver_allocates(sets):
+    from taichi_mas.drivers import gpu
+
+    sc = config.load(PAPER, sets + ["time.T=0.002"])
+    sim = Simulation(sc, engine_name="gpu")
+    sim.advance(1)
+    gf = gpu.fields_for(sim.st)
+    objs = [gf, gf.cells] + [p for p in (gf.actuators, gf.sources) if p is not None]
+    objs += [p.so for p in (gf.actuators, gf.sources) if p is not None]
+    assert estimate(sc, "f64", render=False, engine="gpu").parts["GPU driver's sorts"] == field_bytes(*objs)
+
+
 def test_tiles_and_rings_parts_are_near_the_allocation():
     # the Lloyd step's tiles and the blocking rings are sized by formulas of
     # their own modules; the estimate must stay within a quarter of them

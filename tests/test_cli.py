@@ -79,16 +79,16 @@ def test_a_cpu_driver_on_vulkan_is_refused_in_one_line(tmp_path):
 
 
 def test_a_run_too_long_for_lavapipe_s_threads_is_refused_in_one_line(tmp_path):
-    # lavapipe silently stops a thread after 65,535 loop iterations; 300 x 300
-    # sensors make the GPU driver's per-member sort loop longer than that
+    # lavapipe silently stops a thread after 65,535 loop iterations; with
+    # 300 robots the Gabriel neighbour search of one robot is longer than that
     if not vulkan.is_lavapipe():
         pytest.skip("the Vulkan device here is not Mesa's CPU driver (lavapipe)")
-    r = cli(["run", PAPER, *SHORT, "--set", "sensors.nx=300", "--set", "sensors.ny=300", "--out", str(tmp_path / "o"),
-             "--arch", "vulkan"])
+    r = cli(["run", PAPER, *SHORT, "--set", "voronoi.model=gabriel", "--set", "robots.layout=random",
+             "--set", "robots.count=300", "--out", str(tmp_path / "o"), "--arch", "vulkan"])
     assert r.returncode != 0
     lines = r.stderr.strip().splitlines()
     assert len(lines) == 1 and "65,535 loop iterations" in lines[0] and "--arch cpu" in lines[0], r.stderr
-    assert "sensors.nx" in lines[0]
+    assert "robots.count" in lines[0]
     assert not (tmp_path / "o").exists()
 
 

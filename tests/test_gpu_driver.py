@@ -1,17 +1,20 @@
 """The GPU driver (taichi_mas/drivers/gpu.py), run on the CPU backend, against the fused driver.
 
-Its cell sums run in the fused driver's order (each cell's list in sensor
-order), so the centroids, release rates, robot paths and the field are the
-fused driver's to the bit; only the sensor sum and the mass of a row are
-added in another grouping (per sensor block, per row), which moves them by
-round-off: 1e-12 of the run's peak is a thousand times what was measured
-(3e-15). The same comparison on a Vulkan device is tests/test_vulkan.py.
+Its sums are tree sums (the cells' over their sorted sensor lists, the
+sensor sum and the mass over blocks), where the fused driver adds one item
+after another, so the two agree to round-off: 1e-12 of each quantity's
+peak (robot columns: 1e-12 absolute) is a hundred times the largest
+difference measured (1.7e-14, the field with Gabriel cells and noise). The
+point sources, added in the same order either way, agree to the bit. The
+same comparison on a Vulkan device is tests/test_vulkan.py.
 """
 
 import numpy as np
 import pytest
+import taichi as ti
 
-from taichi_mas import config, engine
+from taichi_mas import config, diffusion, engine
+from taichi_mas.drivers import gpu
 from taichi_mas.simulation import Simulation
 
 PAPER = "configs/paper_icma05.toml"
@@ -28,19 +31,24 @@ def robot_columns(n_robots):
             for k in range(engine.N_PER_ROBOT) if k != engine.R_DOBS] + [engine.C_SAFE, engine.C_UNAVOIDABLE]
 
 
+def differences(a, b, fa, fb, n_robots):
+    """(sensor sum / its peak, robot columns, field / its largest value, mass / its peak)."""
+    cols = robot_columns(n_robots)
+    peak = np.max(np.abs(a[:, engine.C_SUM]))
+    return (np.max(np.abs(a[:, engine.C_SUM] - b[:, engine.C_SUM])) / peak,
+            np.max(np.abs(a[:, cols] - b[:, cols])),
+            np.max(np.abs(fa - fb)) / np.max(np.abs(fa)),
+            np.max(np.abs(a[:, engine.C_MASS] - b[:, engine.C_MASS])) / np.max(np.abs(a[:, engine.C_MASS])))
+
+
 @pytest.mark.parametrize("case", CASES)
 def test_gpu_driver_equals_the_fused_driver(case):
     sc = config.load(PAPER, CASES[case] + ["render.enabled=false"])
     fused = Simulation(sc, engine_name="fused").run()
     gpu = Simulation(sc, engine_name="gpu").run()
     assert gpu.engine == "gpu"
-    a, b = fused.series(0), gpu.series(0)
-    np.testing.assert_array_equal(gpu.field(0), fused.field(0))
-    cols = robot_columns(sc.n_robots)
-    np.testing.assert_array_equal(b[:, cols], a[:, cols])
-    peak = np.max(np.abs(a[:, engine.C_SUM]))
-    assert np.max(np.abs(a[:, engine.C_SUM] - b[:, engine.C_SUM])) <= 1e-12 * peak
-    assert np.max(np.abs(a[:, engine.C_MASS] - b[:, engine.C_MASS])) <= 1e-12 * np.max(np.abs(a[:, engine.C_MASS]))
+    d = differences(fused.series(0), gpu.series(0), fused.field(0), gpu.field(0), sc.n_robots)
+    assert max(d) <= 1e-12, d
 
 
 @pytest.mark.slow  # the Vulkan lane's 256^2 case compares the same two drivers (on two backends) in every run
@@ -59,3 +67,45 @@ def test_gpu_driver_on_a_grid_for_the_parallel_driver():
     cols = robot_columns(sc.n_robots)
     assert np.max(np.abs(a[:, cols] - b[:, cols])) <= 1e-12
     assert np.max(np.abs(fa - fb)) <= 1e-12 * np.max(np.abs(fa))
+
+
+MANY = ["robots.layout=grid", "robots.count=100", "time.T=0.3", "robots.t_react=0.05", "render.enabled=false"]
+
+
+@pytest.mark.parametrize("model", ["exact", "gabriel"])
+def test_gpu_driver_with_more_points_than_a_thread_adds(model):
+    # 100 robots: the actuators' shares go through the sort by node (more
+    # than engine.FAN points) and the cell keys need two radix passes
+    sc = config.load(PAPER, MANY + [f"voronoi.model={model}", "voronoi.max_overlap=8"])
+    fused = Simulation(sc, engine_name="fused").run()
+    a, fa = fused.series(0), fused.field(0)
+    gpu = Simulation(sc, engine_name="gpu").run()
+    d = differences(a, gpu.series(0), fa, gpu.field(0), sc.n_robots)
+    assert max(d) <= 1e-12, d
+
+
+@ti.kernel
+def _serial_substep(st: ti.template(), p: ti.i32, t: ti.f64):
+    for b, i, j in ti.ndrange(st.B, st.nx, st.ny):
+        diffusion.diffuse_node(st.rho, st.par, st.bc, b, p, i, j)
+    for b in range(st.B):
+        engine.add_sources(st, b, 1 - p, t)
+
+
+def test_sorted_shares_add_as_the_serial_splat_does():
+    # the same substep, its points added one after the other (the fused
+    # driver's engine.add_sources) or sorted by node: equal to the bit
+    sc = config.load(PAPER, MANY + ["robots.t_react=0.0"])
+    sim = Simulation(sc, engine_name="gpu")
+    sim.advance(20)
+    st, drv = sim.st, sim.driver
+    assert drv.gf.sorted_actuators and np.any(st.release.to_numpy() > 0)
+    p, t = sim.parity, sim.n * sc.time.dt
+    before = st.rho.to_numpy()
+    _serial_substep(st, p, t)
+    serial = st.rho.to_numpy()[:, 1 - p]
+    st.rho.from_numpy(before)
+    gpu.sort_actuators(st, drv.gf)
+    gpu.substep(st, drv.gf, p, t, st.B * st.nx * st.ny)
+    np.testing.assert_array_equal(st.rho.to_numpy()[:, 1 - p], serial)
+    assert not np.array_equal(serial, before[:, 1 - p])

@@ -6,9 +6,10 @@ Runs wherever a Vulkan device exists (CI installs Mesa's CPU driver,
 lavapipe, in .ci/run), and skips, saying why, elsewhere. Each arch runs
 tests/vulkan_lane.py in a fresh process: the paper with exact cells, with
 Gabriel cells and sensor noise, a 256^2 grid (the parallel driver's size on
-the CPU), the paper in f32, two runs just under the GPU driver's bound for
-lavapipe's per-thread iterations, a batch of four members, and one rendered
-frame.
+the CPU), the paper in f32, 300^2 sensors (more than one thread could sort
+on lavapipe), 230 robots with Gabriel cells (just under the GPU driver's
+bound for lavapipe's per-thread iterations, the actuators' shares sorted by
+node), a batch of four members, and one rendered frame.
 On Vulkan every case runs the GPU driver; on the CPU the fused or parallel
 driver, so the comparison crosses backend and driver.
 
@@ -88,7 +89,7 @@ def test_the_lane_ran_the_gpu_driver_on_the_device(lane):
 
 
 @pytest.mark.parametrize("name", ["paper_exact", "paper_gabriel_noise", "grid_256", "batch0", "batch1", "batch2",
-                                  "batch3", "paper_f32", "bound_exact", "bound_gabriel"])
+                                  "batch3", "paper_f32", "sensors_300", "bound_gabriel"])
 def test_vulkan_agrees_with_the_cpu(lane, name):
     a, b = lane["cpu"][f"{name}/series"], lane["device"][f"{name}/series"]
     fa, fb = lane["cpu"][f"{name}/field"], lane["device"][f"{name}/field"]

@@ -23,12 +23,15 @@ CASES = {
     "paper_gabriel_noise": ("f64", ["voronoi.model=gabriel", "sensors.noise_std=0.01", "sensors.noise_seed=2"]),
     "grid_256": ("f64", ["grid.nx=256", "grid.ny=256", "time.T=0.3", "robots.t_react=0.1"]),
     "paper_f32": ("f32", []),
+    # 90,000 sensors: more than a thread could loop over on lavapipe (65,535
+    # iterations), so the sort by cell must be parallel to come out right
+    "sensors_300": ("f64", ["sensors.nx=300", "sensors.ny=300", "time.T=1.0"]),
     # just under drivers.gpu.serial_iterations' bound for lavapipe's 65,535
-    # iterations a thread (64,810 and 63,510): were the bound too low, these
-    # would be cut short on lavapipe and disagree with the CPU
-    "bound_exact": ("f64", ["sensors.nx=180", "sensors.ny=180", "time.T=1.0"]),
-    "bound_gabriel": ("f64", ["voronoi.model=gabriel", "sensors.nx=84", "sensors.ny=84", "robots.layout=random",
-                              "robots.count=2", "robots.seed=3", "time.T=1.0"]),
+    # iterations a thread (61,640, the Gabriel neighbour search of 230
+    # robots), with the actuators' shares sorted by node: were the bound too
+    # low, this would be cut short on lavapipe and disagree with the CPU
+    "bound_gabriel": ("f64", ["voronoi.model=gabriel", "robots.layout=random", "robots.count=230", "robots.seed=3",
+                              "time.T=1.0"]),
 }
 BATCH = [[], ["control.K_c=0.2"], ["sensors.noise_std=0.005", "sensors.noise_seed=4"], ["control.mode=uniform"]]
 

@@ -33,11 +33,10 @@ nearest border cell, which only makes it farther than its cell says).
   neighbour's half-plane holds the whole tile) replaces the scan over all
   robots.
 - sums: one thread per tile; the tile's sensors add into f64 partial sums
-  indexed by the robot's position in the tile's list (run-length in
-  registers, no search, no atomics); COMBINE_PARTS bands of tiles then add
-  their tiles' partials in tile order, in parallel, and each robot adds the
-  bands in band order. The same numbers on every run and machine; only
-  lists longer than TILE_SLOTS spill their extra robots into f64 atomics.
+  kept per entry of the tile's list (run-length in registers, no search, no
+  atomics); COMBINE_PARTS bands of tiles then add their tiles' partials in
+  tile order, in parallel, and each robot adds the bands in band order. The
+  same numbers on every run, machine and list length.
 
 Costs (S sensors, R robots, about 0.2 sqrt(S R) tiles): O(S * c) with c the list
 length (about 1..3 for robots spread over the sensors), O(R) per update for

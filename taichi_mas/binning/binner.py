@@ -21,11 +21,6 @@ def _set_grid(bn: ti.template(), geo: ti.types.ndarray(), grid: ti.types.ndarray
     I.load(bn.grid, grid, GRID)
 
 
-def _timing(st) -> tuple[np.ndarray, np.ndarray]:
-    """(react_step, period_steps) of every member."""
-    return st.ipar.react_step.to_numpy(), st.ipar.period_steps.to_numpy()
-
-
 class Candidates:
     """The tiles' robot lists: TILE_SLOTS fixed slots per tile, then per
     member a shared part for longer lists; and per member a part for the
@@ -33,12 +28,19 @@ class Candidates:
     Replaced, never resized, when an update needs more room (kernels compile
     once per such object). Capacities are per member."""
 
-    def __init__(self, B: int, n_tiles: int, shared_capacity: int, gabriel_capacity: int):
+    def __init__(self, B: int, n_tiles: int, shared_capacity: int, gabriel_capacity: int, gabriel: bool):
         self.fixed = B * n_tiles * TILE_SLOTS
         self.shared_capacity = max(shared_capacity, 1)
         self.gabriel_capacity = max(gabriel_capacity, 1)
         self.cand = ti.field(ti.i32, shape=self.fixed + B * self.shared_capacity)
         self.gcand = ti.field(ti.i32, shape=B * self.gabriel_capacity)
+        # per entry of the lists that index a tile's partial sums (the
+        # Gabriel lists with Gabriel cells, else the nearest-robot lists):
+        # its tile's mass and moments (or reading sum) and count for that
+        # robot, written by the tile's own thread only
+        n_acc = self.gcand.shape[0] if gabriel else self.cand.shape[0]
+        self.acc = ti.field(ti.f64, shape=(n_acc, 3))
+        self.cnt = ti.field(ti.i32, shape=n_acc)
 
 
 class Binner:
@@ -74,12 +76,10 @@ class Binner:
         self.glen = ti.field(i32, shape=g)
         self.gfill = ti.field(i32, shape=g)
         self.totals = ti.field(i32, shape=(B, 2))  # per member: shared part used, Gabriel lists' length
-        self.tacc = ti.field(f64, shape=(B * T, TILE_SLOTS, 3))
-        self.tcnt = ti.field(i32, shape=(B * T, TILE_SLOTS))
         self.tover = ti.field(i32, shape=B * T)
         self.cpart = ti.field(f64, shape=(B * COMBINE_PARTS, R, 4))  # per band: mass, moments, count
         self.opart = ti.field(i32, shape=B * COMBINE_PARTS)
-        self.cs = Candidates(B, T, T, 8 * T if st.gabriel else 1)
+        self.cs = Candidates(B, T, T, 8 * T if st.gabriel else 1, st.gabriel)
         self.owner = None
         self.timing = None
         self.refresh(st)
@@ -112,12 +112,11 @@ class Binner:
         sort_sensors(st, self)
         owner = getattr(st, "owner", None)
         self.owner = weakref.ref(owner) if owner is not None else None
-        self.timing = _timing(st) if owner is not None else None
+        self.timing = engine.control_schedule(st) if owner is not None else None
 
     def due_any(self, st, n: int) -> bool:
         """engine.control_due for some member (the kernels decide per member)."""
-        react, period = self.timing if self.timing is not None else _timing(st)
-        return bool(np.any((n >= react) & (n % np.maximum(period, 1) == 0)))
+        return engine.due_any(self.timing if self.timing is not None else engine.control_schedule(st), n)
 
     def current_for(self, st) -> bool:
         """Still describes st: the same owning Simulation (or, for a State
@@ -163,7 +162,7 @@ def lloyd_step(st, n: int) -> None:
             break
         # rare (robots clustered far below the cell size): more room, and again
         bn.cs = Candidates(st.B, bn.n_tiles, max(shared, cs.shared_capacity) * 2,
-                           max(gab, cs.gabriel_capacity) * 2 if st.gabriel else 1)
+                           max(gab, cs.gabriel_capacity) * 2 if st.gabriel else 1, st.gabriel)
     assign(st, bn, bn.cs)
 
 

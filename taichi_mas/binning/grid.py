@@ -6,7 +6,7 @@ import math
 import taichi as ti
 
 REG_SLOTS = 8  # list entries a sensor pass holds in registers; longer lists are read from memory
-TILE_SLOTS = 16  # list entries per tile with their own partial sums; longer lists go to a shared part
+TILE_SLOTS = 16  # list entries per tile in its own slots; longer lists go to a shared part
 SUP_SLOTS = 48  # entries of a cell's gathered list; longer ones make its tiles search the grid themselves
 MIN_TILES = 1024  # enough tiles to share out, even for a few robots
 TILE_BALANCE = 0.2

@@ -6,7 +6,7 @@ import taichi as ti
 from .. import cells, engine
 from .. import params as I
 from ..motion import vec2
-from .grid import COMBINE_PARTS, REG_SLOTS, TILE_SLOTS, tile_box
+from .grid import COMBINE_PARTS, REG_SLOTS, tile_box
 
 
 # --- the sensor passes, one thread per tile ---------------------------------------------
@@ -61,16 +61,17 @@ def _sort_regs(ri, rk, px, py, K: ti.template()):
 
 
 @ti.func
-def _add_moments(st: ti.template(), bn: ti.template(), bt, k, r, m, mx, my, c):
-    """Into slot k of tile bt (the tile's own thread: no atomic), or, past
-    the slots or off the list (k < 0), straight into robot r's cell."""
-    if k >= 0 and k < TILE_SLOTS:
-        bn.tacc[bt, k, 0] = bn.tacc[bt, k, 0] + m
-        bn.tacc[bt, k, 1] = bn.tacc[bt, k, 1] + mx
-        bn.tacc[bt, k, 2] = bn.tacc[bt, k, 2] + my
-        bn.tcnt[bt, k] = bn.tcnt[bt, k] + c
+def _add_moments(st: ti.template(), cs: ti.template(), b, at, r, m, mx, my, c):
+    """Into the partial sums of list entry at (the tile's own thread: no
+    atomic), or, off the list (at < 0: a sensor outside its tile's widened
+    box, which locating the sensors does not produce), straight into robot
+    r's cell."""
+    if at >= 0:
+        cs.acc[at, 0] = cs.acc[at, 0] + m
+        cs.acc[at, 1] = cs.acc[at, 1] + mx
+        cs.acc[at, 2] = cs.acc[at, 2] + my
+        cs.cnt[at] = cs.cnt[at] + c
     else:
-        b = bt // bn.n_tiles
         ti.atomic_add(st.cell_acc[b, r, 0], m)
         ti.atomic_add(st.cell_acc[b, r, 1], mx)
         ti.atomic_add(st.cell_acc[b, r, 2], my)
@@ -146,7 +147,7 @@ def _exact_sweep(st: ti.template(), bn: ti.template(), cs: ti.template(), b, t, 
         st.label[b, s] = r
         if r != cur:
             if cur >= 0:
-                _add_moments(st, bn, bt, cur_k, cur, m, mx, my, cnt)
+                _add_moments(st, cs, b, lo + cur_k if cur_k >= 0 else -1, cur, m, mx, my, cnt)
             cur = r
             cur_k = k
             m = 0.0
@@ -158,7 +159,7 @@ def _exact_sweep(st: ti.template(), bn: ti.template(), cs: ti.template(), b, t, 
         my += phi * q[1]
         cnt += 1
     if cur >= 0:
-        _add_moments(st, bn, bt, cur_k, cur, m, mx, my, cnt)
+        _add_moments(st, cs, b, lo + cur_k if cur_k >= 0 else -1, cur, m, mx, my, cnt)
 
 
 @ti.func
@@ -197,7 +198,7 @@ def _gabriel_sweep(st: ti.template(), bn: ti.template(), cs: ti.template(), b, t
                 else:
                     st.overflow[b] |= I.Overflow.OVERLAP
                 n_m += 1
-                _add_moments(st, bn, bt, a if inside else -1, i, phi, phi * q[0], phi * q[1], 1)
+                _add_moments(st, cs, b, glo + a if inside else -1, i, phi, phi * q[0], phi * q[1], 1)
         st.n_member[b, s] = ti.min(n_m, st.max_overlap)
         if n_m > 1:
             n_over += 1
@@ -233,12 +234,12 @@ def tile_pass(st: ti.template(), bn: ti.template(), cs: ti.template(), b, t):
     bt = b * bn.n_tiles + t
     lo = bn.cstart[bt]
     n = bn.clen[bt]
-    _, n_acc = _acc_list(st, bn, bt)
-    for k in range(ti.min(TILE_SLOTS, n_acc)):
-        bn.tacc[bt, k, 0] = 0.0
-        bn.tacc[bt, k, 1] = 0.0
-        bn.tacc[bt, k, 2] = 0.0
-        bn.tcnt[bt, k] = 0
+    lo_acc, n_acc = _acc_list(st, bn, bt)
+    for k in range(lo_acc, lo_acc + n_acc):
+        cs.acc[k, 0] = 0.0
+        cs.acc[k, 1] = 0.0
+        cs.acc[k, 2] = 0.0
+        cs.cnt[k] = 0
     ax, bx, ay, by = tile_box(bn, b, t)
     ri, rk, px, py = _tile_regs(st, cs, b, lo, n)
     n_over = 0
@@ -271,11 +272,13 @@ def _position(a: ti.template(), lo, n, r):
 
 
 @ti.func
-def _add_sum(st: ti.template(), bn: ti.template(), bt, k, r, v):
-    if k >= 0 and k < TILE_SLOTS:
-        bn.tacc[bt, k, 0] = bn.tacc[bt, k, 0] + v
+def _add_sum(st: ti.template(), cs: ti.template(), b, lo, k, r, v):
+    """Into list entry lo + k's partial sum, or off the list (k < 0, as in
+    _add_moments) into robot r's."""
+    if k >= 0:
+        cs.acc[lo + k, 0] = cs.acc[lo + k, 0] + v
     else:
-        ti.atomic_add(st.cell_sum[bt // bn.n_tiles, r], v)
+        ti.atomic_add(st.cell_sum[b, r], v)
 
 
 @ti.func
@@ -283,15 +286,15 @@ def tile_sums(st: ti.template(), bn: ti.template(), cs: ti.template(), b, t):
     """Tile t's reading sums per list position (docs/model.md §7)."""
     bt = b * bn.n_tiles + t
     lo, n = _acc_list(st, bn, bt)
-    for k in range(ti.min(TILE_SLOTS, n)):
-        bn.tacc[bt, k, 0] = 0.0
+    for k in range(lo, lo + n):
+        cs.acc[k, 0] = 0.0
     if ti.static(st.gabriel):
         for e in range(bn.sstart[t], bn.sstart[t + 1]):
             s = bn.sperm[e]
             v = ti.cast(st.reading[b, s], ti.f64)
             for a in range(st.n_member[b, s]):
                 i = st.member[b, s, a]
-                _add_sum(st, bn, bt, _position(cs.gcand, lo, n, i), i, v)
+                _add_sum(st, cs, b, lo, _position(cs.gcand, lo, n, i), i, v)
     else:
         cur = -1
         acc = ti.f64(0.0)
@@ -300,12 +303,12 @@ def tile_sums(st: ti.template(), bn: ti.template(), cs: ti.template(), b, t):
             r = st.label[b, s]
             if r != cur:
                 if cur >= 0:
-                    _add_sum(st, bn, bt, _position(cs.cand, lo, n, cur), cur, acc)
+                    _add_sum(st, cs, b, lo, _position(cs.cand, lo, n, cur), cur, acc)
                 cur = r
                 acc = 0.0
             acc += ti.cast(st.reading[b, s], ti.f64)
         if cur >= 0:
-            _add_sum(st, bn, bt, _position(cs.cand, lo, n, cur), cur, acc)
+            _add_sum(st, cs, b, lo, _position(cs.cand, lo, n, cur), cur, acc)
 
 
 @ti.func
@@ -327,15 +330,15 @@ def _combine_part(st: ti.template(), bn: ti.template(), cs: ti.template(), b, j,
         if tile_used(bn, t):
             bt = b * bn.n_tiles + t
             lo, n = _acc_list(st, bn, bt)
-            for k in range(ti.min(n, TILE_SLOTS)):
+            for k in range(n):
                 r = _acc_robot(st, cs, lo, k)
                 if ti.static(what == 0):
-                    bn.cpart[bj, r, 0] = bn.cpart[bj, r, 0] + bn.tacc[bt, k, 0]
-                    bn.cpart[bj, r, 1] = bn.cpart[bj, r, 1] + bn.tacc[bt, k, 1]
-                    bn.cpart[bj, r, 2] = bn.cpart[bj, r, 2] + bn.tacc[bt, k, 2]
-                    bn.cpart[bj, r, 3] = bn.cpart[bj, r, 3] + ti.cast(bn.tcnt[bt, k], ti.f64)
+                    bn.cpart[bj, r, 0] = bn.cpart[bj, r, 0] + cs.acc[lo + k, 0]
+                    bn.cpart[bj, r, 1] = bn.cpart[bj, r, 1] + cs.acc[lo + k, 1]
+                    bn.cpart[bj, r, 2] = bn.cpart[bj, r, 2] + cs.acc[lo + k, 2]
+                    bn.cpart[bj, r, 3] = bn.cpart[bj, r, 3] + ti.cast(cs.cnt[lo + k], ti.f64)
                 else:
-                    bn.cpart[bj, r, 0] = bn.cpart[bj, r, 0] + bn.tacc[bt, k, 0]
+                    bn.cpart[bj, r, 0] = bn.cpart[bj, r, 0] + cs.acc[lo + k, 0]
             if ti.static(what == 0):
                 n_over += bn.tover[bt]
     bn.opart[bj] = n_over

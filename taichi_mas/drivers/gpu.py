@@ -1,29 +1,31 @@
 """The GPU driver: one control step as a few short launches, each parallel
-over (member, node), (member, sensor) or (member, robot), with every sum in
-a fixed order and no float atomics, so a GPU run repeats itself and compiles
-on Vulkan (whose 64-bit atomics spirv-val rejects). The order of a step
-(docs/model.md §11) is the parallel driver's (drivers/parallel.py); this
-class replaces the launches of items 1-4:
+over (member, node), (member, sensor), (member, robot) or blocks of FAN of
+them, with every sum in a fixed order and no atomics, so a GPU run repeats
+itself and compiles on Vulkan (whose 64-bit atomics spirv-val rejects). The
+order of a step (docs/model.md §11) is the parallel driver's
+(drivers/parallel.py); this class replaces the launches of items 1-4:
 
 1. read the sensors, a thread each, and sum the readings and the safe count
    as tree sums of fan-in engine.FAN (:func:`read_sensors`);
-2. when due, the cells and centroids (:func:`update_cells`: labels per
-   (member, sensor), each member's sensors sorted by cell, then each cell's
-   moments summed over its list in sensor order, per (member, robot)); every
-   step, each cell's readings in the same order;
+2. when due, the cells (:func:`sort_cells`: labels or Gabriel cells per
+   (member, sensor), the (cell, sensor) pairs sorted by cell with a stable
+   radix sort, prims.py); every step each cell's reading sum and, where due,
+   its moments and centroid, as range sums over a tree of the sorted pairs
+   (:func:`cell_sums`);
 3. the release rates, a thread per robot, the mass as a tree sum over the
    nodes, and the row of step n (:func:`record`);
-4. the field's substeps, a thread per node, then the point sources
-   (:func:`substep`);
+4. the field's substeps, a thread per node, then the point sources and the
+   actuators (:func:`substep`): where a member has more than FAN of them,
+   their bilinear shares sorted by node and each node's added in point
+   order, so the field is the fused driver's to the bit;
 5. the robots and obstacles, a thread each (the parallel driver's
    :func:`engine.robots_parallel`, kept).
 
-The cell sums run in the fused driver's order, so the centroids and release
-rates equal the fused driver's to the bit for the same readings; the sensor
-sum and the mass are grouped differently (round-off). Runs on any arch (the
-CPU too, which is how the tests check it without a GPU); where the arch is a
-GPU, ``run.engine = "auto"`` picks it (simulation.engine_for). Still one
-thread per member: the sort by cell and the point sources.
+The cell sums and the sensor sum and the mass are grouped differently from
+the fused driver's serial sums (a tree, not a row), which moves them by
+round-off. Runs on any arch (the CPU too, which is how the tests check it
+without a GPU); where the arch is a GPU, ``run.engine = "auto"`` picks it
+(simulation.engine_for).
 """
 
 
@@ -31,39 +33,232 @@ import taichi as ti
 
 from .. import cells, diffusion, engine
 from .. import params as I
+from ..motion import vec2
 from ..runtime import static_loop_cap
+from . import prims
 from .parallel import ParallelDriver
 
 
+class GPUFields:
+    """The fields of this driver's sorts and cell sums for one State:
+
+    - ``cells``: a Sorter of the (cell, sensor) pairs, S of them (exact
+      cells) or S x max_overlap (Gabriel, the unused slots keyed R, past
+      every cell); ``tree``: per sorted pair its reading, phi and phi q,
+      and their tree sums; ``parts``: each cell's range-sum pieces;
+      ``over``: the tree sum of the sensors in more than one cell;
+    - ``actuators`` / ``sources``: the points' corner shares sorted by node,
+      where there are more than FAN of them (else each member adds its
+      points one after the other, as few as a thread does in a tree sum).
+    """
+
+    def __init__(self, st):
+        from ..fields import Group
+
+        g = Group()
+        B, S, R = st.B, st.n_sensors, st.n_robots
+        n = max(S * (st.max_overlap if st.gabriel else 1), 1)
+        self.cells = prims.Sorter(g, B, n, max(R, 1).bit_length())
+        self.tree = g.field(ti.f64, (B, prims.tree_storage(n, True), 4))
+        self.parts = g.field(ti.f64, (B, max(R, 1), prims.range_parts(n), 4))
+        self.over = g.field(ti.f64, (B, prims.tree_storage(max(S, 1), False), 1))
+        node_bits = (st.nx * st.ny).bit_length()  # node keys 0 .. nx ny - 1, nx ny for "no share"
+        self.actuators = Points(g, B, st.n_sources, R, node_bits) if R > engine.FAN else None
+        self.sources = Points(g, B, 0, st.n_sources, node_bits) if st.n_sources > engine.FAN else None
+        self.sorted_actuators = self.actuators is not None  # flags for the kernels' ti.static
+        self.sorted_sources = self.sources is not None
+        g.place()
+
+    @staticmethod
+    def bytes(sh) -> int:
+        """What the fields take (the budget's "GPU driver" part)."""
+        B, S, R = sh.B, sh.n_sensors, sh.n_robots
+        n = max(S * (sh.max_overlap if sh.gabriel else 1), 1)
+        node_bits = (sh.nx * sh.ny).bit_length()
+        total = prims.Sorter.bytes(B, n, max(R, 1).bit_length())
+        total += 8 * B * (4 * prims.tree_storage(n, True) + 4 * max(R, 1) * prims.range_parts(n)
+                          + prims.tree_storage(max(S, 1), False))
+        for count in (R, sh.n_sources):
+            if count > engine.FAN:
+                total += prims.Sorter.bytes(B, 4 * count, node_bits) + 8 * B * 4 * count
+        return total
+
+
+class Points:
+    """Points first .. first+count-1 of engine.point_source's order, as
+    their 4 corner shares (engine.add_points' splat) sorted by node."""
+
+    def __init__(self, group, B: int, first: int, count: int, node_bits: int):
+        self.first, self.count = first, count
+        self.so = prims.Sorter(group, B, 4 * count, node_bits)
+        self.amt = group.field(ti.f64, (B, 4 * count))
+
+
+def fields_for(st) -> GPUFields:
+    """The GPUFields of st, built once per State (runtime.cache)."""
+    import weakref
+
+    from ..runtime import cache
+
+    table = cache("gpu_fields", weakref.WeakKeyDictionary)
+    gf = table.get(st)
+    if gf is None:
+        gf = table[st] = GPUFields(st)
+    return gf
+
+
+@ti.func
+def _sensor_pairs(st: ti.template(), gf: ti.template(), b, s, n):
+    """Where member b is due: sensor s's cell (exact) or cells (Gabriel)
+    and its (cell, sensor) pairs, in slot order."""
+    if engine.control_due(st, b, n):
+        if ti.static(st.gabriel):
+            cells.gabriel_members(st, b, s)
+            for a in ti.static(range(st.max_overlap)):
+                key = st.n_robots
+                if a < st.n_member[b, s]:
+                    key = st.member[b, s, a]
+                gf.cells.key[b, 0, s * st.max_overlap + a] = key
+                gf.cells.val[b, 0, s * st.max_overlap + a] = s
+        else:
+            gf.cells.key[b, 0, s] = cells.label_exact(st, b, s)
+            gf.cells.val[b, 0, s] = s
+
+
 @ti.kernel
-def update_cells(st: ti.template(), n: ti.i32):
-    """Item 2 where due (every member decides), and every step each cell's readings."""
-    if ti.static(st.n_robots > 0):
-        for b, r in ti.ndrange(st.B, st.n_robots):
-            if engine.control_due(st, b, n):
-                cells.clear_cells(st, b, r)
-                if ti.static(st.gabriel):
-                    cells.gabriel_robot(st, b, r)
+def sort_cells(st: ti.template(), gf: ti.template(), n: ti.i32, n_items: ti.i32):
+    """Item 2's cells where due (every member decides): the Gabriel
+    neighbours a thread per robot, the labels a thread per sensor, the
+    (cell, sensor) pairs sorted by cell (sensor order within a cell, as the
+    fused driver's lists), each cell's start by binary search."""
+    for b, r in ti.ndrange(st.B, st.n_robots):
+        if engine.control_due(st, b, n):
+            cells.clear_cells(st, b, r)
+            if ti.static(st.gabriel):
+                cells.gabriel_robot(st, b, r)
+    if ti.static(st.B * st.n_sensors <= static_loop_cap()):
         for b, s in ti.ndrange(st.B, st.n_sensors):
-            if engine.control_due(st, b, n):
-                if ti.static(st.gabriel):
-                    cells.gabriel_members(st, b, s)
-                else:
-                    cells.label_exact(st, b, s)
+            _sensor_pairs(st, gf, b, s, n)
+    else:
+        for e in range(n_items):  # past the dispatch limit: a bound at run time
+            b = e // st.n_sensors
+            _sensor_pairs(st, gf, b, e - b * st.n_sensors, n)
+    if ti.static(st.gabriel):  # the sensors in more than one cell, a tree sum
+        for b, c in ti.ndrange(st.B, ti.static(engine.fan_levels(st.n_sensors)[1])):
+            acc = ti.f64(0.0)
+            for s in range(c * engine.FAN, ti.min((c + 1) * engine.FAN, st.n_sensors)):
+                acc += 1.0 if st.n_member[b, s] > 1 else 0.0
+            gf.over[b, c, 0] = acc
+        prims.fold(gf.over, st.n_sensors, False, 2)
         for b in range(st.B):
             if engine.control_due(st, b, n):
-                cells.count_cells(st, b)
-                cells.build_cell_lists(st, b)
-                n_over = 0
-                if ti.static(st.gabriel):
-                    for s in range(st.n_sensors):
-                        n_over += 1 if st.n_member[b, s] > 1 else 0
-                st.block_acc[b, 0, 2] = n_over  # where record reads it
-        for b, r in ti.ndrange(st.B, st.n_robots):
-            if engine.control_due(st, b, n):
-                cells.cell_moments(st, b, r)
-                cells.finish_centroid(st, b, r)
-            cells.cell_reading_sum(st, b, r)
+                st.block_acc[b, 0, 2] = gf.over[b, ti.static(prims.tree_storage(st.n_sensors, False) - 1), 0]
+    # members not due sort their last pairs again: a stable sort of pairs
+    # already sorted (or of any pass's output) gives the same order
+    prims.radix_sort(gf.cells)
+    for b, r in ti.ndrange(st.B, st.n_robots + 1):
+        st.cell_start[b, r] = prims.lower_bound(gf.cells, b, r)
+
+
+@ti.kernel
+def cell_sums(st: ti.template(), gf: ti.template(), n: ti.i32):
+    """Every step each cell's reading sum; where due its moments and
+    centroid: per sorted pair its values (a thread per FAN pairs), their
+    tree sums, each cell's range sum in pieces (a thread per piece), the
+    pieces added in order (a thread per robot)."""
+    R = ti.static(st.n_robots)
+    for b, c in ti.ndrange(st.B, gf.cells.blocks):
+        due = engine.control_due(st, b, n)
+        for e in range(c * engine.FAN, ti.min((c + 1) * engine.FAN, gf.cells.n)):
+            v = ti.f64(0.0)
+            phi = ti.f64(0.0)
+            q = vec2(0.0, 0.0)
+            if gf.cells.key[b, gf.cells.out, e] < R:
+                s = gf.cells.val[b, gf.cells.out, e]
+                v = ti.cast(st.reading[b, s], ti.f64)
+                phi = ti.max(v, 0.0)
+                q = cells.sensor_q(st, s)
+            gf.tree[b, e, 3] = v
+            if due:
+                gf.tree[b, e, 0] = phi
+                gf.tree[b, e, 1] = phi * q[0]
+                gf.tree[b, e, 2] = phi * q[1]
+    prims.fold(gf.tree, gf.cells.n, True, 1)
+    for b, r, piece in ti.ndrange(st.B, R, gf.parts.shape[2]):
+        lo = st.cell_start[b, r]
+        hi = st.cell_start[b, r + 1]
+        for k in ti.static(range(4)):
+            gf.parts[b, r, piece, k] = prims.range_piece(gf.tree, gf.cells.n, b, lo, hi, piece, k)
+    for b, r in ti.ndrange(st.B, R):
+        st.cell_sum[b, r] = prims.range_total(gf.parts, b, r, 3)
+        if engine.control_due(st, b, n):
+            for k in ti.static(range(3)):
+                st.cell_acc[b, r, k] = prims.range_total(gf.parts, b, r, k)
+            st.cell_count[b, r] = st.cell_start[b, r + 1] - st.cell_start[b, r]
+            cells.finish_centroid(st, b, r)
+
+
+@ti.kernel
+def empty_cells(st: ti.template(), n: ti.i32):
+    """Item 2 without sensors: every cell empty, each centroid its robot."""
+    for b, r in ti.ndrange(st.B, st.n_robots):
+        st.cell_sum[b, r] = 0.0
+        if engine.control_due(st, b, n):
+            cells.clear_cells(st, b, r)
+            cells.finish_centroid(st, b, r)
+
+
+@ti.func
+def sort_points(st: ti.template(), pts: ti.template(), t):
+    """The corner shares of pts' points at time t (diffusion.splat's, a
+    thread per point), sorted by node; a share that is not added (no rate,
+    no weight, a Dirichlet node) is keyed past every node."""
+    nxy = ti.static(st.nx * st.ny)
+    for b, k in ti.ndrange(st.B, pts.count):
+        a, x, y = engine.point_source(st, b, pts.first + k, t)
+        i0, j0, tx, ty = diffusion.splat_cell(st.par[b].hx, st.par[b].hy, x, y, st.nx, st.ny)
+        amount = a * st.par[b].dt_s
+        for c in ti.static(range(4)):
+            ii, jj, wgt, area, ok = diffusion.splat_share(st.par, st.bc, b, i0, j0, tx, ty, c, st.nx, st.ny)
+            key = nxy
+            if a != 0.0 and ok:
+                key = ii * st.ny + jj
+            pts.so.key[b, 0, 4 * k + c] = key
+            pts.so.val[b, 0, 4 * k + c] = 4 * k + c
+            pts.amt[b, 4 * k + c] = amount * wgt / area
+    prims.radix_sort(pts.so)
+
+
+@ti.func
+def gather_points(st: ti.template(), pts: ti.template(), q):
+    """Add the sorted shares to rho[:, q]: the first share of each node (a
+    thread per FAN shares) adds its node's run in point order, the order in
+    which engine.add_points adds them one after the other."""
+    nxy = ti.static(st.nx * st.ny)
+    for b, c in ti.ndrange(st.B, pts.so.blocks):
+        for e in range(c * engine.FAN, ti.min((c + 1) * engine.FAN, pts.so.n)):
+            key = pts.so.key[b, pts.so.out, e]
+            prev = -1
+            if e > 0:
+                prev = pts.so.key[b, pts.so.out, e - 1]
+            if key < nxy and key != prev:
+                i = key // st.ny
+                j = key - i * st.ny
+                v = st.rho[b, q, i, j]
+                f = e
+                while f < pts.so.n:
+                    if pts.so.key[b, pts.so.out, f] != key:
+                        break
+                    v += ti.cast(pts.amt[b, pts.so.val[b, pts.so.out, f]], st.rho.dtype)
+                    f += 1
+                st.rho[b, q, i, j] = v
+
+
+@ti.kernel
+def sort_actuators(st: ti.template(), gf: ti.template()):
+    """The actuators' shares for this step's substeps (their rates and
+    places hold over the step)."""
+    sort_points(st, gf.actuators, 0.0)
 
 
 GRID_STRIDE_THREADS = 65_536  # Taichi's SPIR-V runs a loop with a run-time bound on at most this many threads
@@ -73,20 +268,26 @@ def serial_iterations(sh) -> int:
     """An upper bound on the loop iterations one thread of this driver runs
     in a launch, loop entries included (lavapipe counts both; measured: two
     loops of 40,000 stopped at 40,000 + 25,534), from the loops as written
-    here and in engine.py and cells.py. Worst cases are assumed: one cell
-    holding every sensor, every sensor in max_overlap Gabriel cells."""
+    here, in prims.py, engine.py and cells.py. Worst cases are assumed:
+    every point's share on one node, every sensor in max_overlap cells."""
     S, R = sh.n_sensors, sh.n_robots
     gab = sh.gabriel
-    members = S * (sh.max_overlap if gab else 1)
+    mo = sh.max_overlap if gab else 1
     nodes = sh.B * sh.nx * sh.ny
-    per_member_sort = 2 * R + 2 * S + 2 + ((3 * S + 2 * members) if gab else 0)  # count_cells, build_cell_lists
-    per_robot = 2 * S + ((R * R + R + R * (sh.max_neighbours + 5)) if gab else 0)  # moments, sums; neighbours, clipping
-    per_sensor = R * ((sh.max_neighbours + 2) if gab else 1)  # nearest robot; Gabriel membership
+    per_robot = (R * R + R + R * (sh.max_neighbours + 5)) if gab else 0  # neighbours, clipping
+    per_sensor = R * ((sh.max_neighbours + 2) if gab else 1) + mo  # nearest robot, membership; its pairs
+    if sh.B * S > static_loop_cap():
+        per_sensor *= -(-(sh.B * S) // GRID_STRIDE_THREADS)  # the label loop, grid-stride
     node_loop = -(-nodes // GRID_STRIDE_THREADS)  # substep's nodes, grid-stride
     chunk_loop = (engine.FAN + 1) * -(-(nodes // engine.FAN + 1) // GRID_STRIDE_THREADS)  # record's first level
-    return max(per_member_sort, per_robot, per_sensor, node_loop, chunk_loop,
+    points = sh.n_sources + R
+    serial_points = 5 * points if points <= engine.FAN else 5 * engine.FAN  # a member's points one by one
+    gather = 4 * max(R, sh.n_sources) + engine.FAN  # a node's run of shares
+    search = (S * mo).bit_length() + 2  # a cell's start
+    return max(per_robot, per_sensor, node_loop, chunk_loop, serial_points, gather, search,
                6 + 8 * R,  # a row of the series (copy_rows, upload)
-               5 * (sh.n_sources + R),  # the point sources, 4 corners each
+               engine.FAN + 2,  # a block of a sort pass
+               engine.FAN + 2 * len(engine.fan_levels(S * mo)),  # a piece of a range sum
                engine.FAN + 1, sh.ny)  # a level of a tree sum; a row of fill_initial and copy_member_field
 
 
@@ -114,25 +315,7 @@ def read_sensors(st: ti.template(), n: ti.i32, p: ti.i32, n_items: ti.i32):
             n_safe += cells.is_safe(v, lo, hi)
         st.sensor_fan[b, c, 0] = acc
         st.sensor_fan[b, c, 1] = n_safe
-    fold(st, st.sensor_fan, st.n_sensors)
-
-
-@ti.func
-def fold(st: ti.template(), fan: ti.template(), n: ti.template()):
-    """Levels 2.. of a tree sum of n items per member, each column of fan
-    (B, engine.fan_storage(n), columns): level k's partial c adds level
-    k-1's partials c*FAN .. (c+1)*FAN-1, in index order; level 1 is the
-    caller's. A loop per level, each a thread per partial."""
-    sizes = ti.static(engine.fan_levels(n))
-    for k in ti.static(range(2, len(sizes))):
-        src = ti.static(sum(sizes[1:k - 1]))
-        dst = ti.static(sum(sizes[1:k]))
-        for b, c in ti.ndrange(st.B, sizes[k]):
-            for q in ti.static(range(fan.shape[2])):
-                acc = ti.f64(0.0)
-                for e in range(c * engine.FAN, ti.min((c + 1) * engine.FAN, sizes[k - 1])):
-                    acc += fan[b, src + e, q]
-                fan[b, dst + c, q] = acc
+    prims.fold(st.sensor_fan, st.n_sensors, False, 2)
 
 
 @ti.func
@@ -161,7 +344,7 @@ def record(st: ti.template(), n: ti.i32, p: ti.i32, row: ti.i32, n_chunks: ti.i3
         for e in range(n_chunks):  # past the dispatch limit: a bound at run time
             b = e // per
             st.mass_fan[b, e - b * per, 0] = _mass_chunk(st, b, e - b * per, p)
-    fold(st, st.mass_fan, st.nx * st.ny)
+    prims.fold(st.mass_fan, st.nx * st.ny, False, 2)
     for b, r in ti.ndrange(st.B, st.n_robots):
         on = engine.is_active(st, b, n) and st.ipar[b].mode != I.Mode.UNCONTROLLED
         cells.release_rate(st, b, r, on)
@@ -178,10 +361,13 @@ def record(st: ti.template(), n: ti.i32, p: ti.i32, row: ti.i32, n_chunks: ti.i3
 
 
 @ti.kernel
-def substep(st: ti.template(), p: ti.i32, t: ti.f64, n_nodes: ti.i32):
+def substep(st: ti.template(), gf: ti.template(), p: ti.i32, t: ti.f64, n_nodes: ti.i32):
     """One field substep rho[:, p] -> rho[:, 1-p], one thread a node (n_nodes
-    = B nx ny, the run-time bound used past the dispatch limit); then each
-    member's point sources at time t, in their order."""
+    = B nx ny, the run-time bound used past the dispatch limit); then the
+    point sources at time t and the actuators, in engine.add_points' order:
+    each member's points one after the other where they are at most FAN,
+    else their shares sorted by node (sort_points; the actuators' sorted
+    once a step, by sort_actuators) and added a node a thread."""
     nxy = ti.static(st.nx * st.ny)
     if ti.static(st.B * nxy <= static_loop_cap()):
         for b, i, j in ti.ndrange(st.B, st.nx, st.ny):
@@ -192,8 +378,21 @@ def substep(st: ti.template(), p: ti.i32, t: ti.f64, n_nodes: ti.i32):
             f = e - b * nxy
             i = f // st.ny
             diffusion.diffuse_node(st.rho, st.par, st.bc, b, p, i, f - i * st.ny)
-    for b in range(st.B):
-        engine.add_sources(st, b, 1 - p, t)
+    if ti.static(not gf.sorted_sources and not gf.sorted_actuators):
+        for b in range(st.B):
+            engine.add_points(st, b, 1 - p, t, 0, st.n_sources + st.n_robots)
+    else:
+        if ti.static(not gf.sorted_sources):
+            for b in range(st.B):
+                engine.add_points(st, b, 1 - p, t, 0, st.n_sources)
+        else:
+            sort_points(st, gf.sources, t)
+            gather_points(st, gf.sources, 1 - p)
+        if ti.static(not gf.sorted_actuators):
+            for b in range(st.B):
+                engine.add_points(st, b, 1 - p, t, st.n_sources, st.n_sources + st.n_robots)
+        else:
+            gather_points(st, gf.actuators, 1 - p)
 
 
 class GPUDriver(ParallelDriver):
@@ -215,52 +414,92 @@ class GPUDriver(ParallelDriver):
             raise SimulationError(
                 f"{sim.scenarios[0].source_file or sim.scenarios[0].name}: on Mesa's CPU Vulkan driver (lavapipe) "
                 f"a thread stops after {vulkan.LAVAPIPE_MAX_ITERATIONS:,} loop iterations, and this run's "
-                f"per-member loops need {need:,} (its sensors, robots and rows); use --arch cpu or a GPU, "
-                "or fewer sensors (sensors.nx, sensors.ny, sensors.stride)")
+                f"loops need {need:,} (from its robots, sensors and rows; with Gabriel cells mostly robots x "
+                "robots); use --arch cpu or a GPU, or fewer robots (robots.count) or sensors (sensors.nx, "
+                "sensors.ny, sensors.stride)")
 
     def read(self, st, n: int, p: int) -> None:
         read_sensors(st, n, p, st.B * st.n_sensors)
 
+    def warm_up(self, parity: int) -> None:
+        self.gf = fields_for(self.sim.st)
+        self.schedule = engine.control_schedule(self.sim.st)
+        super().warm_up(parity)
+
     def update_cells(self, st, n: int) -> None:
         """Item 2 where due, and every step each cell's reading sum (at step -1
-        no update is due, so it only compiles and sums)."""
-        update_cells(st, n)
+        no update is due: it compiles the sort and sums the cells)."""
+        if st.n_robots == 0:
+            return
+        if st.n_sensors == 0:
+            empty_cells(st, n)
+            return
+        if n < 0 or engine.due_any(self.schedule, n):
+            sort_cells(st, self.gf, n, st.B * st.n_sensors)
+        cell_sums(st, self.gf, n)
 
     def record(self, st, n: int, p: int, row: int) -> None:
         record(st, n, p, row, st.B * engine.fan_levels(st.nx * st.ny)[1])
 
     def warm_field(self, st, p: int) -> None:
-        substep(st, p, 0.0, st.B * st.nx * st.ny)
+        if self.gf.actuators is not None:
+            sort_actuators(st, self.gf)
+        substep(st, self.gf, p, 0.0, st.B * st.nx * st.ny)
 
     def advance_field(self, st, p: int, t: float, s: int, dt_s: float) -> None:
-        """Item 4: one launch per substep, nodes in parallel, then the point sources."""
+        """Item 4: the actuators' shares sorted (where they are many), then
+        one launch per substep."""
+        if self.gf.actuators is not None:
+            sort_actuators(st, self.gf)
         for sub in range(s):
-            substep(st, (p + sub) % 2, t + sub * dt_s, st.B * st.nx * st.ny)
+            substep(st, self.gf, (p + sub) % 2, t + sub * dt_s, st.B * st.nx * st.ny)
 
 
 def parallel_extents(sh) -> dict[str, list[tuple[str, int, int]]]:
     """Per kernel of a control step of this driver, its top-level loops as
-    written above: (what a thread does, how many threads, how many items the
-    loop reads). A GPU wants at least items / 64 threads in every loop; the
-    per-member loops of update_cells (the sort by cell) and of substep (the
-    point sources) are the ones that fall short. For the bench's
-    parallel-iterations row."""
-    from ..engine import fan_levels
+    written above and in prims.py: (what a thread does, how many threads,
+    how many items the loop reads). A GPU wants at least items / 64
+    threads in every loop. For the bench's parallel-iterations row."""
+    from ..engine import FAN, fan_levels
 
     B, S, R = sh.B, sh.n_sensors, sh.n_robots
     nodes = B * sh.nx * sh.ny
+    pairs = max(S * (sh.max_overlap if sh.gabriel else 1), 1)
 
     def tree(name, n):
         sizes = fan_levels(n)
         return [(f"{name}: a partial sum, level {k}", B * sizes[k], B * sizes[k - 1]) for k in range(1, len(sizes))]
 
-    return {
-        "read_sensors": [("a sensor: its reading", B * S, B * S)] + tree("readings", S),
-        "update_cells": [("a robot: clear, Gabriel neighbours", B * R, B * R), ("a sensor: its cell", B * S, B * S),
-                         ("a member: sensors sorted by cell", B, B * S), ("a robot: moments, centroid", B * R, B * S)],
-        "record": tree("mass", sh.nx * sh.ny) + [("a robot: release rate, its columns", B * R, B * R),
-                                                  ("a member: its columns", B, B)],
-        "substep": [("a node: the stencil", nodes, nodes),
-                    ("a member: the point sources", B, B * (sh.n_sources + R))],
-        "robots_parallel": [("a robot: forces, motion", B * R, B * R), ("a member: the unavoidable count", B, B)],
-    }
+    def sort(name, n, key_bits):
+        passes, digit = prims.radix_plan(key_bits)
+        blocks = -(-n // FAN)
+        scan = tree(f"{name} sort: the digit counts' scan", (1 << digit) * blocks)
+        one = [(f"{name} sort: a block's digits", B * blocks, B * n)] + scan + \
+              [(f"{name} sort: a block's keys to their places", B * blocks, B * n)]
+        return one * passes
+
+    def points(name, count, per_step):
+        if sh.n_sources + R <= FAN or count <= FAN:
+            return [(f"a member: its {name}, one by one", B, B * count)] if count else []
+        sorted_ = sort(name, 4 * count, (sh.nx * sh.ny).bit_length())
+        gather = [(f"{name}: a block of node runs", B * -(-4 * count // FAN), B * 4 * count)]
+        return gather if per_step else sorted_ + gather
+
+    out = {"read_sensors": [("a sensor: its reading", B * S, B * S)] + tree("readings", S)}
+    if R and S:
+        out["sort_cells (when due)"] = [("a robot: clear, Gabriel neighbours", B * R, B * R),
+                                        ("a sensor: its cell, its pairs", B * S, B * S)] \
+            + (tree("sensors in 2+ cells", S) if sh.gabriel else []) + sort("cell", pairs, R.bit_length()) \
+            + [("a robot: its cell's start, by bisection", B * (R + 1), B * (R + 1) * pairs.bit_length())]
+        out["cell_sums"] = [("a block of pairs: their values", B * -(-pairs // FAN), B * pairs)] \
+            + tree("cells' values", pairs) \
+            + [("a piece of a cell's range", B * R * prims.range_parts(pairs), B * R * prims.range_parts(pairs) * FAN),
+               ("a robot: its pieces in order", B * R, B * R * prims.range_parts(pairs))]
+    out["record"] = tree("mass", sh.nx * sh.ny) + [("a robot: release rate, its columns", B * R, B * R),
+                                                    ("a member: its columns", B, B)]
+    if R > FAN and sh.n_sources + R > FAN:
+        out["sort_actuators"] = sort("actuator", 4 * R, (sh.nx * sh.ny).bit_length())
+    out["substep"] = [("a node: the stencil", nodes, nodes)] + points("point sources", sh.n_sources, False) \
+        + points("actuators", R, True)
+    out["robots_parallel"] = [("a robot: forces, motion", B * R, B * R), ("a member: the unavoidable count", B, B)]
+    return out

@@ -100,11 +100,10 @@ def measure_substep(n: int, repeats: int) -> dict:
 
 
 def measure_cells(n_side: int, n_robots: int, repeats: int) -> dict:
-    """One cell update of the GPU driver (labels, cell lists, moments) on a sensor per node."""
+    """One cell update of the GPU driver (labels, the sort by cell, the cell sums) on a sensor per node."""
     import numpy as np
 
     from taichi_mas import config
-    from taichi_mas.drivers import gpu
     from taichi_mas.simulation import Simulation
 
     sc = config.from_dict({"grid": {"nx": n_side, "ny": n_side}, "time": {"T": 0.01, "dt": 0.01},
@@ -112,13 +111,14 @@ def measure_cells(n_side: int, n_robots: int, repeats: int) -> dict:
                            "robots": {"layout": "random", "count": n_robots, "seed": 1},
                            "control": {"period": 0.01}, "render": {"enabled": False}})
     sim = Simulation(sc, engine_name="gpu")
-    st = sim.st
+    st, drv = sim.st, sim.driver
     st.ipar.react_step.fill(0)
     st.ipar.period_steps.fill(1)
+    drv.warm_up(0)  # compiles, and reads the schedule just set: an update due at every step
     q = sim.sensor_positions
     st.reading.from_numpy(np.exp(-((q[:, 0] - 0.7) ** 2 + (q[:, 1] - 0.35) ** 2) / 0.05)[None])
-    gpu.update_cells(st, 0)
-    s = _best(lambda: gpu.update_cells(st, 0), repeats)
+    drv.update_cells(st, 0)
+    s = _best(lambda: drv.update_cells(st, 0), repeats)
     return {"row": "backend_cells", "n_sensors": len(q), "n_robots": n_robots, "s": s}
 
 
@@ -143,7 +143,7 @@ def measure(arch: str, quick: bool) -> list[dict]:
         rows.append(attempt(f"batch B={B}", measure_batch, B, 2))
     for n in ((1024,) if quick else (1024, 4096)):
         rows.append(attempt(f"substep {n}^2", measure_substep, n, 3))
-    # 128^2 sensors: within lavapipe's 65,535 iterations a thread (drivers/gpu.py)
+    # a sensor on every node of a 128^2 (and 512^2) grid; 4 robots (cells of 4,096 sensors) or 1,024
     for n_side in ((128,) if quick else (128, 512)):
         for n_r in (4, 1024):
             rows.append(attempt(f"cells {n_side}^2 x {n_r}", measure_cells, n_side, n_r, 3))

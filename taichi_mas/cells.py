@@ -1,8 +1,8 @@
 """Sensors, Voronoi cells, centroids and the release law (docs/model.md §5-7).
 
 Per-item functions on one member ``b``: a sensor ``s`` or a robot ``r``. The
-engine loops over them serially (fused kernel) or in parallel; every
-accumulation is a ``+=`` on a field, atomic in parallel loops, and in f64.
+drivers loop over them: serially (fused kernel), per tile (binning) or per
+item with the sums in drivers/prims.py (GPU); every sum is in f64.
 
 - reading:   bilinear rho at the sensor, plus optional seeded Gaussian noise;
 - exact:     the sensor belongs to the nearest robot, ties to the lower index;
@@ -141,36 +141,6 @@ def assign_exact(st: ti.template(), b, s):
 
 
 @ti.func
-def cell_moments(st: ti.template(), b, r):
-    """cell_acc and cell_count of robot r from its cell list (build_cell_lists),
-    in sensor order: the sums that assign_exact and assign_gabriel accumulate
-    sensor by sensor, in the same order, with no shared accumulator."""
-    m = ti.f64(0.0)
-    mx = ti.f64(0.0)
-    my = ti.f64(0.0)
-    for e in range(st.cell_start[b, r], st.cell_start[b, r + 1]):
-        s = st.cell_members[b, e]
-        q = sensor_q(st, s)
-        phi = ti.max(ti.cast(st.reading[b, s], ti.f64), 0.0)
-        m += phi
-        mx += phi * q[0]
-        my += phi * q[1]
-    st.cell_acc[b, r, 0] = m
-    st.cell_acc[b, r, 1] = mx
-    st.cell_acc[b, r, 2] = my
-    st.cell_count[b, r] = st.cell_start[b, r + 1] - st.cell_start[b, r]
-
-
-@ti.func
-def cell_reading_sum(st: ti.template(), b, r):
-    """cell_sum[b, r]: the readings of robot r's cell list, in list order."""
-    acc = ti.f64(0.0)
-    for e in range(st.cell_start[b, r], st.cell_start[b, r + 1]):
-        acc += ti.cast(st.reading[b, st.cell_members[b, e]], ti.f64)
-    st.cell_sum[b, r] = acc
-
-
-@ti.func
 def finish_centroid(st: ti.template(), b, r):
     m = st.cell_acc[b, r, 0]
     if m > ti.f64(MASS_EPS):
@@ -301,19 +271,6 @@ def _gabriel_membership(st: ti.template(), b, s, accumulate: ti.template()):
 def gabriel_members(st: ti.template(), b, s):
     """The membership of sensor s, without its sums (the GPU driver sums each cell's list)."""
     return _gabriel_membership(st, b, s, False)
-
-
-@ti.func
-def count_cells(st: ti.template(), b):
-    """cell_count[b, :] from the labels (exact) or the member lists (Gabriel)."""
-    for r in range(st.n_robots):
-        st.cell_count[b, r] = 0
-    for s in range(st.n_sensors):
-        if ti.static(st.gabriel):
-            for a in range(st.n_member[b, s]):
-                st.cell_count[b, st.member[b, s, a]] += 1
-        else:
-            st.cell_count[b, st.label[b, s]] += 1
 
 
 @ti.func

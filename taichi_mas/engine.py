@@ -12,7 +12,8 @@ The drivers agree to round-off, not bit for bit (tests/test_field.py: 1e-15
 on the field): their sums run in different orders (serial per member in the
 fused driver; per sensor block, tile and band in the parallel one; per block
 and per tree of the sorted cell lists in the GPU one). Each driver alone
-repeats its numbers run to run: none adds floats with atomics.
+repeats its numbers run to run: none adds floats with atomics (but for the
+parallel driver's guard in binning/tiles.py, which no sensor reaches).
 """
 
 
@@ -50,6 +51,11 @@ def fan_levels(n: int) -> tuple[int, ...]:
     while sizes[-1] > 1:
         sizes.append(-(-sizes[-1] // FAN))
     return tuple(sizes)
+
+
+def fan_blocks(n: int) -> int:
+    """Level 1 of a tree sum of n items: its blocks of FAN (1 for n <= FAN, none or one item too)."""
+    return max(1, -(-n // FAN))
 
 
 def fan_storage(n: int) -> int:

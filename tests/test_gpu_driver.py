@@ -92,14 +92,49 @@ def _serial_substep(st: ti.template(), p: ti.i32, t: ti.f64):
         engine.add_sources(st, b, 1 - p, t)
 
 
-def test_sorted_shares_add_as_the_serial_splat_does():
+def many_sources(n: int, sets=()):
+    """The paper with n moving disturbance sources (more than a thread adds where n > 64)."""
+    import tomllib
+
+    data = tomllib.loads(open(PAPER).read())
+    rng = np.random.default_rng(7)
+    data["sources"] = [{"strength": 1e-3 * (1 + k % 3), "position": [float(x), float(y)],
+                        "waypoints": [[0.5, 0.5]], "speed": 0.2}
+                       for k, (x, y) in enumerate(rng.uniform(0.05, 0.95, (n, 2)))]
+    return config.from_dict(data, ["time.T=0.3", "render.enabled=false", *sets])
+
+
+def test_gpu_driver_with_more_sources_than_a_thread_adds():
+    sc = many_sources(70)
+    fused = Simulation(sc, engine_name="fused").run()
+    a, fa = fused.series(0), fused.field(0)
+    gpu_ = Simulation(sc, engine_name="gpu").run()
+    assert gpu_.driver.gf.sorted_sources and gpu_.driver.gf.sorted_actuators
+    d = differences(a, gpu_.series(0), fa, gpu_.field(0), sc.n_robots)
+    assert max(d) <= 1e-12, d
+
+
+def test_gpu_driver_with_one_sensor():
+    sc = config.load(PAPER, ["sensors.nx=1", "sensors.ny=1", "voronoi.model=gabriel", "time.T=0.3",
+                             "render.enabled=false"])
+    fused = Simulation(sc, engine_name="fused").run()
+    a, fa = fused.series(0), fused.field(0)
+    gpu_ = Simulation(sc, engine_name="gpu").run()
+    d = differences(a, gpu_.series(0), fa, gpu_.field(0), sc.n_robots)
+    assert max(d) <= 1e-12, d
+
+
+@pytest.mark.parametrize("what", ["actuators", "sources"])
+def test_sorted_shares_add_as_the_serial_splat_does(what):
     # the same substep, its points added one after the other (the fused
     # driver's engine.add_sources) or sorted by node: equal to the bit
-    sc = config.load(PAPER, MANY + ["robots.t_react=0.0"])
+    sc = config.load(PAPER, MANY + ["robots.t_react=0.0"]) if what == "actuators" else \
+        many_sources(70, ["robots.t_react=0.0"])
     sim = Simulation(sc, engine_name="gpu")
     sim.advance(20)
     st, drv = sim.st, sim.driver
     assert drv.gf.sorted_actuators and np.any(st.release.to_numpy() > 0)
+    assert drv.gf.sorted_sources == (what == "sources")
     p, t = sim.parity, sim.n * sc.time.dt
     before = st.rho.to_numpy()
     _serial_substep(st, p, t)

@@ -1,6 +1,6 @@
 """The GPU driver: one control step as a few short launches, each parallel
 over (member, node), (member, sensor), (member, robot) or blocks of FAN of
-them, with every sum in a fixed order and no atomics, so a GPU run repeats
+them, with every sum in a fixed order and no float atomics, so a GPU run repeats
 itself and compiles on Vulkan (whose 64-bit atomics spirv-val rejects). The
 order of a step (docs/model.md §11) is the parallel driver's
 (drivers/parallel.py); this class replaces the launches of items 1-4:
@@ -17,7 +17,8 @@ order of a step (docs/model.md §11) is the parallel driver's
 4. the field's substeps, a thread per node, then the point sources and the
    actuators (:func:`substep`): where a member has more than FAN of them,
    their bilinear shares sorted by node and each node's added in point
-   order, so the field is the fused driver's to the bit;
+   order, so that for the same rates and places the splat is the serial
+   one's (engine.add_points) to the bit;
 5. the robots and obstacles, a thread each (the parallel driver's
    :func:`engine.robots_parallel`, kept).
 
@@ -47,9 +48,11 @@ class GPUFields:
       every cell); ``tree``: per sorted pair its reading, phi and phi q,
       and their tree sums; ``parts``: each cell's range-sum pieces;
       ``over``: the tree sum of the sensors in more than one cell;
-    - ``actuators`` / ``sources``: the points' corner shares sorted by node,
-      where there are more than FAN of them (else each member adds its
-      points one after the other, as few as a thread does in a tree sum).
+    - ``actuators`` / ``sources``: the points' corner shares sorted by node:
+      the sources where there are more than FAN of them, the actuators
+      where sources and actuators are more than FAN together (else each
+      member adds its at most FAN points one after the other, as many as a
+      thread adds in a tree sum).
     """
 
     def __init__(self, st):
@@ -63,7 +66,7 @@ class GPUFields:
         self.parts = g.field(ti.f64, (B, max(R, 1), prims.range_parts(n), 4))
         self.over = g.field(ti.f64, (B, prims.tree_storage(max(S, 1), False), 1))
         node_bits = (st.nx * st.ny).bit_length()  # node keys 0 .. nx ny - 1, nx ny for "no share"
-        self.actuators = Points(g, B, st.n_sources, R, node_bits) if R > engine.FAN else None
+        self.actuators = Points(g, B, st.n_sources, R, node_bits) if sorts_actuators(st.n_sources, R) else None
         self.sources = Points(g, B, 0, st.n_sources, node_bits) if st.n_sources > engine.FAN else None
         self.sorted_actuators = self.actuators is not None  # flags for the kernels' ti.static
         self.sorted_sources = self.sources is not None
@@ -78,10 +81,17 @@ class GPUFields:
         total = prims.Sorter.bytes(B, n, max(R, 1).bit_length())
         total += 8 * B * (4 * prims.tree_storage(n, True) + 4 * max(R, 1) * prims.range_parts(n)
                           + prims.tree_storage(max(S, 1), False))
-        for count in (R, sh.n_sources):
-            if count > engine.FAN:
+        for count, sorted_ in ((R, sorts_actuators(sh.n_sources, R)), (sh.n_sources, sh.n_sources > engine.FAN)):
+            if sorted_:
                 total += prims.Sorter.bytes(B, 4 * count, node_bits) + 8 * B * 4 * count
         return total
+
+
+def sorts_actuators(n_sources: int, n_robots: int) -> bool:
+    """Whether the actuators' shares go through the sort by node: where a
+    member has more than FAN points in all, so that a member adds at most
+    FAN points (its sources) one after the other."""
+    return n_robots > 0 and n_sources + n_robots > engine.FAN
 
 
 class Points:
@@ -144,7 +154,7 @@ def sort_cells(st: ti.template(), gf: ti.template(), n: ti.i32, n_items: ti.i32)
             b = e // st.n_sensors
             _sensor_pairs(st, gf, b, e - b * st.n_sensors, n)
     if ti.static(st.gabriel):  # the sensors in more than one cell, a tree sum
-        for b, c in ti.ndrange(st.B, ti.static(engine.fan_levels(st.n_sensors)[1])):
+        for b, c in ti.ndrange(st.B, ti.static(engine.fan_blocks(st.n_sensors))):
             acc = ti.f64(0.0)
             for s in range(c * engine.FAN, ti.min((c + 1) * engine.FAN, st.n_sensors)):
                 acc += 1.0 if st.n_member[b, s] > 1 else 0.0
@@ -160,8 +170,16 @@ def sort_cells(st: ti.template(), gf: ti.template(), n: ti.i32, n_items: ti.i32)
         st.cell_start[b, r] = prims.lower_bound(gf.cells, b, r)
 
 
+@ti.func
+def _cell_piece(st: ti.template(), gf: ti.template(), b, r, piece):
+    lo = st.cell_start[b, r]
+    hi = st.cell_start[b, r + 1]
+    for k in ti.static(range(4)):
+        gf.parts[b, r, piece, k] = prims.range_piece(gf.tree, gf.cells.n, b, lo, hi, piece, k)
+
+
 @ti.kernel
-def cell_sums(st: ti.template(), gf: ti.template(), n: ti.i32):
+def cell_sums(st: ti.template(), gf: ti.template(), n: ti.i32, n_pieces: ti.i32):
     """Every step each cell's reading sum; where due its moments and
     centroid: per sorted pair its values (a thread per FAN pairs), their
     tree sums, each cell's range sum in pieces (a thread per piece), the
@@ -184,11 +202,15 @@ def cell_sums(st: ti.template(), gf: ti.template(), n: ti.i32):
                 gf.tree[b, e, 1] = phi * q[0]
                 gf.tree[b, e, 2] = phi * q[1]
     prims.fold(gf.tree, gf.cells.n, True, 1)
-    for b, r, piece in ti.ndrange(st.B, R, gf.parts.shape[2]):
-        lo = st.cell_start[b, r]
-        hi = st.cell_start[b, r + 1]
-        for k in ti.static(range(4)):
-            gf.parts[b, r, piece, k] = prims.range_piece(gf.tree, gf.cells.n, b, lo, hi, piece, k)
+    P = ti.static(gf.parts.shape[2])
+    if ti.static(st.B * R * P <= static_loop_cap()):
+        for b, r, piece in ti.ndrange(st.B, R, P):
+            _cell_piece(st, gf, b, r, piece)
+    else:
+        for e in range(n_pieces):  # past the dispatch limit: a bound at run time
+            b = e // (R * P)
+            f = e - b * (R * P)
+            _cell_piece(st, gf, b, f // P, f - (f // P) * P)
     for b, r in ti.ndrange(st.B, R):
         st.cell_sum[b, r] = prims.range_total(gf.parts, b, r, 3)
         if engine.control_due(st, b, n):
@@ -205,6 +227,8 @@ def empty_cells(st: ti.template(), n: ti.i32):
         st.cell_sum[b, r] = 0.0
         if engine.control_due(st, b, n):
             cells.clear_cells(st, b, r)
+            if ti.static(st.gabriel):
+                cells.gabriel_robot(st, b, r)  # neighbours and radii, as the other drivers find them
             cells.finish_centroid(st, b, r)
 
 
@@ -278,17 +302,20 @@ def serial_iterations(sh) -> int:
     per_sensor = R * ((sh.max_neighbours + 2) if gab else 1) + mo  # nearest robot, membership; its pairs
     if sh.B * S > static_loop_cap():
         per_sensor *= -(-(sh.B * S) // GRID_STRIDE_THREADS)  # the label loop, grid-stride
+    n_pieces = sh.B * max(R, 1) * prims.range_parts(S * mo)
+    if n_pieces > static_loop_cap():  # the range-sum pieces, grid-stride
+        per_sensor = max(per_sensor, -(-n_pieces // GRID_STRIDE_THREADS) * 4 * (engine.FAN + 8))
     node_loop = -(-nodes // GRID_STRIDE_THREADS)  # substep's nodes, grid-stride
     chunk_loop = (engine.FAN + 1) * -(-(nodes // engine.FAN + 1) // GRID_STRIDE_THREADS)  # record's first level
-    points = sh.n_sources + R
-    serial_points = 5 * points if points <= engine.FAN else 5 * engine.FAN  # a member's points one by one
+    serial_points = 5 * min(sh.n_sources + R, engine.FAN)  # a member's points one by one (at most FAN)
     gather = 4 * max(R, sh.n_sources) + engine.FAN  # a node's run of shares
     search = (S * mo).bit_length() + 2  # a cell's start
     return max(per_robot, per_sensor, node_loop, chunk_loop, serial_points, gather, search,
                6 + 8 * R,  # a row of the series (copy_rows, upload)
                engine.FAN + 2,  # a block of a sort pass
-               engine.FAN + 2 * len(engine.fan_levels(S * mo)),  # a piece of a range sum
-               engine.FAN + 1, sh.ny)  # a level of a tree sum; a row of fill_initial and copy_member_field
+               4 * (engine.FAN + 2 + len(engine.fan_levels(S * mo))),  # a range sum's piece, 4 columns
+               4 * (engine.FAN + 1),  # a level of a tree sum, up to 4 columns (the cells')
+               sh.ny)  # a row of fill_initial and copy_member_field
 
 
 @ti.kernel
@@ -296,7 +323,6 @@ def read_sensors(st: ti.template(), n: ti.i32, p: ti.i32, n_items: ti.i32):
     """Item 1: every reading, one thread a sensor; then the sum of readings
     and the safe count as tree sums of fan-in FAN (level k's partial c adds
     level k-1's entries c*FAN ..), the total at the last offset."""
-    sizes = ti.static(engine.fan_levels(st.n_sensors))
     if ti.static(st.B * st.n_sensors <= static_loop_cap()):
         for b, s in ti.ndrange(st.B, st.n_sensors):
             cells.read_sensor(st, b, s, n, p, st.par[b].noise_std)
@@ -304,7 +330,7 @@ def read_sensors(st: ti.template(), n: ti.i32, p: ti.i32, n_items: ti.i32):
         for e in range(n_items):  # past the dispatch limit: a bound at run time
             b = e // st.n_sensors
             cells.read_sensor(st, b, e - b * st.n_sensors, n, p, st.par[b].noise_std)
-    for b, c in ti.ndrange(st.B, sizes[1] if ti.static(len(sizes) > 1) else 1):
+    for b, c in ti.ndrange(st.B, ti.static(engine.fan_blocks(st.n_sensors))):
         lo = st.par[b].safe_min
         hi = st.par[b].safe_max
         acc = ti.f64(0.0)
@@ -436,7 +462,7 @@ class GPUDriver(ParallelDriver):
             return
         if n < 0 or engine.due_any(self.schedule, n):
             sort_cells(st, self.gf, n, st.B * st.n_sensors)
-        cell_sums(st, self.gf, n)
+        cell_sums(st, self.gf, n, st.B * st.n_robots * self.gf.parts.shape[2])
 
     def record(self, st, n: int, p: int, row: int) -> None:
         record(st, n, p, row, st.B * engine.fan_levels(st.nx * st.ny)[1])
@@ -478,12 +504,11 @@ def parallel_extents(sh) -> dict[str, list[tuple[str, int, int]]]:
               [(f"{name} sort: a block's keys to their places", B * blocks, B * n)]
         return one * passes
 
-    def points(name, count, per_step):
-        if sh.n_sources + R <= FAN or count <= FAN:
+    def points(name, count, sorted_, per_step):
+        if not sorted_:
             return [(f"a member: its {name}, one by one", B, B * count)] if count else []
-        sorted_ = sort(name, 4 * count, (sh.nx * sh.ny).bit_length())
         gather = [(f"{name}: a block of node runs", B * -(-4 * count // FAN), B * 4 * count)]
-        return gather if per_step else sorted_ + gather
+        return gather if per_step else sort(name, 4 * count, (sh.nx * sh.ny).bit_length()) + gather
 
     out = {"read_sensors": [("a sensor: its reading", B * S, B * S)] + tree("readings", S)}
     if R and S:
@@ -497,9 +522,11 @@ def parallel_extents(sh) -> dict[str, list[tuple[str, int, int]]]:
                ("a robot: its pieces in order", B * R, B * R * prims.range_parts(pairs))]
     out["record"] = tree("mass", sh.nx * sh.ny) + [("a robot: release rate, its columns", B * R, B * R),
                                                     ("a member: its columns", B, B)]
-    if R > FAN and sh.n_sources + R > FAN:
+    acts, srcs = sorts_actuators(sh.n_sources, R), sh.n_sources > FAN
+    if acts:
         out["sort_actuators"] = sort("actuator", 4 * R, (sh.nx * sh.ny).bit_length())
-    out["substep"] = [("a node: the stencil", nodes, nodes)] + points("point sources", sh.n_sources, False) \
-        + points("actuators", R, True)
+    out["substep"] = [("a node: the stencil", nodes, nodes)] + (
+        points("point sources", sh.n_sources, srcs, False) + points("actuators", R, acts, True) if acts or srcs
+        else points("point sources and actuators", sh.n_sources + R, False, False))
     out["robots_parallel"] = [("a robot: forces, motion", B * R, B * R), ("a member: the unavoidable count", B, B)]
     return out

@@ -19,7 +19,7 @@ class ParallelDriver:
     subclass may replace (the GPU driver replaces items 1-4)."""
 
     name = "parallel"
-    runs_on_gpu = False  # CPU-tuned: row pairs per thread, temporal blocking, the tiled Lloyd step's f64 atomics
+    runs_on_gpu = False  # CPU-tuned: row pairs per thread, temporal blocking, a tile's sensors a thread
 
     def __init__(self, sim):
         self.sim = sim

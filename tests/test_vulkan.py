@@ -16,8 +16,9 @@ driver, so the comparison crosses backend and driver.
 Bounds:
 - f64: the sensor sum within 1e-12 of its peak, robot paths within 1e-12
   (domain units), the field within 1e-12 of its largest value. Measured on
-  lavapipe: 1.7e-14, 3e-16 and 6e-15 (the two drivers group sums differently
-  and Vulkan's exp/log/cos are taichi_mas/fmath.py's, 1 ulp from the CPU's).
+  lavapipe: 3.3e-14, 1.7e-15 and 1.5e-14 (the two drivers group sums
+  differently and Vulkan's exp/log/cos are taichi_mas/fmath.py's, 1 ulp from
+  the CPU's).
 - f32: every substep is a convex combination of neighbours (stability
   number <= 0.45 < 1/2), so it does not amplify a difference, and each adds
   at most a few roundings per node; after N substeps two backends that round

@@ -85,6 +85,12 @@ def is_safe(r, lo, hi):
 
 
 @ti.func
+def is_below(r, lo):
+    """An overdosed sensor: its reading under the safe band."""
+    return 1 if r < lo else 0
+
+
+@ti.func
 def sensor_q(st: ti.template(), s):
     return vec2(st.sensor_q[s, 0], st.sensor_q[s, 1])
 

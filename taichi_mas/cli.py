@@ -73,7 +73,9 @@ def build_parser() -> argparse.ArgumentParser:
     sub = ap.add_subparsers(dest="cmd", required=True)
 
     p = sub.add_parser("run", help="run a scenario config; writes series.csv, summary.json, snapshots, animation")
-    p.add_argument("config")
+    p.add_argument("config", nargs="?", help="the scenario (TOML); with --resume, optional: it must be the checkpoint's")
+    p.add_argument("--resume", metavar="DIR", default=None,
+                   help="go on with the interrupted run whose --out was DIR, from DIR/checkpoint.pkl")
     p.add_argument("--out", default=None, help="output folder (default: out/<config file name without .toml>)")
     p.add_argument("--no-render", action="store_true", help="skip the animation")
     _common(p)
@@ -151,13 +153,55 @@ def _main(argv=None) -> int:
         print("interrupted", file=sys.stderr)
         return 130
     except Exception as e:  # the run's own errors carry their fix; show them plainly
+        from .checkpoint import CheckpointError, Interrupted
         from .simulation import SimulationError
         from .trackers import Diverged
 
+        if isinstance(e, Interrupted):  # saved; the message names the command that goes on
+            print(str(e), file=sys.stderr)
+            return 128 + e.signum
+        if isinstance(e, CheckpointError):
+            print(f"error: {e}", file=sys.stderr)
+            return 2
         if isinstance(e, (SimulationError, Diverged)):
             print(f"error: {e}", file=sys.stderr)
             return 3
         raise
+
+
+def _resume(args) -> int:
+    """`taichi-mas run --resume DIR`: the run of DIR/checkpoint.pkl, from where it stopped."""
+    from . import checkpoint as ckpt
+    from .render.figures import scenario_from_summary
+    from .runner import one_screen, run_scenario
+
+    d = Path(args.resume)
+    path = ckpt.path_in(d)
+    payload = ckpt.read(path)
+    payload["path"] = str(path)
+    sc = scenario_from_summary({"config": payload["config"]}, path)
+    if ckpt.config_digest(cfg.to_dict(sc)) != payload["config_sha256"]:
+        raise ckpt.CheckpointError(f"{path}: its config does not read back the same here (another taichi-mas "
+                                   "version?); run the config again without --resume")
+    if args.config is not None:
+        mine = cfg.load(args.config, args.overrides)
+        if ckpt.config_digest(cfg.to_dict(mine)) != payload["config_sha256"]:
+            raise ckpt.CheckpointError(f"{path} was written by another config than {args.config} with these "
+                                       f"--set values; resume it alone (taichi-mas run --resume {d}), or run "
+                                       f"{args.config} into another --out")
+    elif args.overrides:
+        raise ckpt.CheckpointError(f"--set does not apply to --resume: {path} holds its run's config; "
+                                   f"resume it as it was (taichi-mas run --resume {d})")
+    for flag, saved, given in (("--precision", payload["precision"], args.precision),
+                               ("--fast-math", payload["fast_math"], args.fast_math)):
+        if given != saved and (flag != "--precision" or given != "f64"):  # f64: the default, not a choice
+            raise ckpt.CheckpointError(f"{path}: the run had {flag} {saved}, not {given}; resume without {flag}")
+    _budget([[sc]], payload["precision"], render=payload["render"])
+    runtime.init(payload["arch"], payload["precision"], seed=sc.run.seed, fast_math=payload["fast_math"])
+    res = run_scenario(sc, d, quiet=args.quiet, render=payload["render"], resume=payload)
+    if not args.quiet:
+        print(one_screen(res.summary, res.run_info, d, res.files))
+    return 0
 
 
 def check(config: str, overrides=(), precision: str = "f64") -> str:
@@ -205,7 +249,13 @@ def _dispatch(args) -> int:
     if args.cmd == "check":
         print(check(args.config, args.overrides, args.precision))
         return 0
+    if args.cmd == "run" and args.resume is not None:
+        return _resume(args)
     if args.cmd == "run":
+        if args.config is None:
+            print("error: taichi-mas run needs a CONFIG (a scenario TOML), or --resume DIR to go on with an "
+                  "interrupted run", file=sys.stderr)
+            return 2
         sc = cfg.load(args.config, args.overrides)
         if sc.sweep:
             warnings.warn(f"{args.config} has a [sweep] table, which `taichi-mas run` ignores: running its base "
@@ -215,7 +265,7 @@ def _dispatch(args) -> int:
         runtime.init(args.arch, args.precision, seed=sc.run.seed, fast_math=args.fast_math)
         from .runner import one_screen, run_scenario
 
-        res = run_scenario(sc, out, quiet=args.quiet, render=False if args.no_render else None)
+        res = run_scenario(sc, out, quiet=args.quiet, render=False if args.no_render else None, checkpoint=True)
         if not args.quiet:
             print(one_screen(res.summary, res.run_info, out, res.files))
         return 0

@@ -169,6 +169,8 @@ class Run:
     fuse_substeps: int = 16  # large grids on a CPU: at most this many substeps fused per pass over memory
     # (temporal blocking), 1..16; 1 = one pass per substep. Fusing ran 1.8x faster at 4096^2 (README, Performance)
     seed: int = 0  # Taichi's random seed
+    checkpoint_every: float = 60.0  # seconds of wall time between checkpoints of `run --out DIR`; 0 = never
+    # (an interrupted run, SIGINT or SIGTERM, saves one anyway; taichi-mas run --resume DIR goes on)
 
 
 @dataclass(frozen=True)
@@ -679,6 +681,7 @@ def validate(sc: Scenario) -> None:
     _int_range(s, "run.fuse_substeps", sc.run.fuse_substeps, 1, 16)
     _int_range(s, "run.chunk_steps", sc.run.chunk_steps, 0, 10 ** 6, " (0 = automatic)")
     _int_range(s, "run.seed", sc.run.seed, 0, MAX_INDEX, " (Taichi's 32-bit seed)")
+    _positive(s, "run.checkpoint_every", sc.run.checkpoint_every, allow_zero=True)
 
 
 def to_dict(sc: Scenario) -> dict:

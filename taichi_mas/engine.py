@@ -31,11 +31,13 @@ from .motion import vec2
 SPREAD = 1024
 
 
-# series columns
-C_T, C_MASS, C_SUM, C_SAFE, C_OVERLAP, C_UNAVOIDABLE = range(6)
-N_BASE = 6
-R_X, R_Y, R_VX, R_VY, R_CX, R_CY, R_U, R_DOBS = range(8)
-N_PER_ROBOT = 8
+# series columns; the ledger's (docs/model.md §13) are cumulative through the step before the row's
+C_T, C_MASS, C_SUM, C_SAFE, C_OVERLAP, C_UNAVOIDABLE, C_SOURCE_IN, C_RELEASED, C_BOUNDARY_OUT, C_OVERDOSE = range(10)
+N_BASE = 10
+R_X, R_Y, R_VX, R_VY, R_CX, R_CY, R_U, R_DOBS, R_RELEASED = range(9)
+N_PER_ROBOT = 9
+# st.ledger's columns: the books through the last step, then the step under way's terms
+L_SOURCE_IN, L_RELEASED, L_BOUNDARY_OUT, L_STEP_SOURCE_IN, L_STEP_RELEASED, L_STEP_DROPPED = range(6)
 NAN = float("nan")
 
 
@@ -123,10 +125,11 @@ def record_robot(st: ti.template(), b, r, row, n):
     st.series[b, row, rcol(r, R_CY)] = st.centroid[b, r, 1]
     st.series[b, row, rcol(r, R_U)] = st.release[b, r]
     st.series[b, row, rcol(r, R_DOBS)] = nearest_obstacle_distance(st, b, r, t)
+    st.series[b, row, rcol(r, R_RELEASED)] = st.ledger_r[b, r, 0]
 
 
 @ti.func
-def write_base(st: ti.template(), b, row, n, mass, s_sum, n_safe):
+def write_base(st: ti.template(), b, row, n, mass, s_sum, n_safe, n_below):
     """The member's own columns of the row of step n (the unavoidable count is set by the step)."""
     st.series[b, row, C_T] = n * st.par[b].dt
     st.series[b, row, C_MASS] = mass
@@ -134,12 +137,16 @@ def write_base(st: ti.template(), b, row, n, mass, s_sum, n_safe):
     st.series[b, row, C_SAFE] = n_safe / ti.max(st.n_sensors, 1)
     st.series[b, row, C_OVERLAP] = st.overlap[b]
     st.series[b, row, C_UNAVOIDABLE] = 0.0
+    st.series[b, row, C_SOURCE_IN] = st.ledger[b, L_SOURCE_IN]
+    st.series[b, row, C_RELEASED] = st.ledger[b, L_RELEASED]
+    st.series[b, row, C_BOUNDARY_OUT] = st.ledger[b, L_BOUNDARY_OUT]
+    st.series[b, row, C_OVERDOSE] = n_below / ti.max(st.n_sensors, 1)
 
 
 @ti.func
-def write_row(st: ti.template(), b, row, n, mass, s_sum, n_safe):
+def write_row(st: ti.template(), b, row, n, mass, s_sum, n_safe, n_below):
     """Item 4 of docs/model.md §11: the row of step n, robot by robot in one thread."""
-    write_base(st, b, row, n, mass, s_sum, n_safe)
+    write_base(st, b, row, n, mass, s_sum, n_safe, n_below)
     for r in range(st.n_robots):
         record_robot(st, b, r, row, n)
 
@@ -191,6 +198,88 @@ def add_points(st: ti.template(), b, q, t, lo, hi):
             diffusion.splat(st.rho, st.par, st.bc, b, q, x, y, a * dt_s)
 
 
+# --- the ledger (docs/model.md §13) --------------------------------------------------
+
+@ti.func
+def point_ledger(st: ti.template(), b, k, n):
+    """What point k adds over the substeps of step n: its amounts A dt_s
+    (negative for an actuator), and the part of them whose bilinear shares
+    fall on Dirichlet nodes, which drop them (diffusion.splat_share)."""
+    dt_s = st.par[b].dt_s
+    t0 = n * st.par[b].dt
+    added = ti.f64(0.0)
+    dropped = ti.f64(0.0)
+    for sub in range(st.substeps):
+        a, x, y = point_source(st, b, k, t0 + sub * dt_s)
+        if a != 0.0:
+            amount = a * dt_s
+            added += amount
+            i0, j0, tx, ty = diffusion.splat_cell(st.par[b].hx, st.par[b].hy, x, y, st.nx, st.ny)
+            for c in range(4):
+                ii, jj, wgt, area, ok = diffusion.splat_share(st.par, st.bc, b, i0, j0, tx, ty, c, st.nx, st.ny)
+                if wgt != 0.0 and not ok:
+                    dropped += amount * wgt
+    return added, dropped
+
+
+@ti.func
+def ledger_point(st: ti.template(), b, k, n):
+    """Point k's terms of step n: (source in, released, dropped); an
+    actuator's release also into ledger_r[b, r, 1]."""
+    added, dropped = point_ledger(st, b, k, n)
+    src = ti.f64(0.0)
+    rel = ti.f64(0.0)
+    if k < st.n_sources:
+        src = added
+    else:
+        rel = -added
+        st.ledger_r[b, k - st.n_sources, 1] = rel
+    return src, rel, dropped
+
+
+@ti.func
+def ledger_step(st: ti.template(), b, n):
+    """The terms of step n, point by point in one thread (record, items 3-4)."""
+    src = ti.f64(0.0)
+    rel = ti.f64(0.0)
+    drop = ti.f64(0.0)
+    for k in range(st.n_sources + st.n_robots):
+        s, r, d = ledger_point(st, b, k, n)
+        src += s
+        rel += r
+        drop += d
+    st.ledger[b, L_STEP_SOURCE_IN] = src
+    st.ledger[b, L_STEP_RELEASED] = rel
+    st.ledger[b, L_STEP_DROPPED] = drop
+
+
+@ti.func
+def close_step(st: ti.template(), b, inflow):
+    """After the substeps of a step: its terms into the books; inflow, the
+    mass its substeps brought in through the boundary (diffusion.row_inflow)."""
+    # a member's own entries (no atomic: on Vulkan an f64 one does not validate)
+    st.ledger[b, L_SOURCE_IN] = st.ledger[b, L_SOURCE_IN] + st.ledger[b, L_STEP_SOURCE_IN]
+    st.ledger[b, L_RELEASED] = st.ledger[b, L_RELEASED] + st.ledger[b, L_STEP_RELEASED]
+    st.ledger[b, L_BOUNDARY_OUT] = st.ledger[b, L_BOUNDARY_OUT] + (st.ledger[b, L_STEP_DROPPED] - inflow)
+
+
+@ti.func
+def close_robot(st: ti.template(), b, r):
+    st.ledger_r[b, r, 0] = st.ledger_r[b, r, 0] + st.ledger_r[b, r, 1]
+
+
+@ti.kernel
+def close_step_parallel(st: ti.template()):
+    """close_step for every member, the rows' inflows added in row order."""
+    for b in range(st.B):
+        inflow = ti.f64(0.0)
+        for i in range(st.nx):
+            inflow += st.flux_row[b, i]
+        close_step(st, b, inflow)
+    for b, r in ti.ndrange(st.B, st.n_robots):
+        close_robot(st, b, r)
+
+
 @ti.func
 def robot_step(st: ti.template(), b, r, n):
     """docs/model.md §11 item 6 for robot r; returns 1 if a collision was unavoidable."""
@@ -227,6 +316,7 @@ def read_parallel(st: ti.template(), n: ti.i32, p: ti.i32):
     for b, blk in ti.ndrange(st.B, st.n_blocks):
         s_sum = ti.f64(0.0)
         n_safe = 0
+        n_below = 0
         lo = st.par[b].safe_min
         hi = st.par[b].safe_max
         sd = st.par[b].noise_std
@@ -234,8 +324,10 @@ def read_parallel(st: ti.template(), n: ti.i32, p: ti.i32):
             r = cells.read_sensor(st, b, s, n, p, sd)
             s_sum += r
             n_safe += cells.is_safe(r, lo, hi)
+            n_below += cells.is_below(r, lo)
         st.block_acc[b, blk, 0] = s_sum
         st.block_acc[b, blk, 1] = n_safe
+        st.block_acc[b, blk, 3] = n_below
 
 
 @ti.kernel
@@ -267,6 +359,7 @@ def record_parallel(st: ti.template(), n: ti.i32, p: ti.i32, row: ti.i32):
     """Items 3-4: release rates and the row (the sums combined in order)."""
     for b, i in ti.ndrange(st.B, st.nx):
         st.row_acc[b, i] = diffusion.row_mass(st.rho, b, p, i)
+        st.flux_row[b, i] = 0.0  # the substeps of step n add theirs (close_step_parallel)
     for b in range(st.B):
         release_on = is_active(st, b, n) and st.ipar[b].mode != I.Mode.UNCONTROLLED
         for r in range(st.n_robots):
@@ -274,16 +367,19 @@ def record_parallel(st: ti.template(), n: ti.i32, p: ti.i32, row: ti.i32):
         s_sum = ti.f64(0.0)
         n_safe = ti.f64(0.0)
         n_over = ti.f64(0.0)
+        n_below = ti.f64(0.0)
         for blk in range(st.n_blocks):
             s_sum += st.block_acc[b, blk, 0]
             n_safe += st.block_acc[b, blk, 1]
             n_over += st.block_acc[b, blk, 2]
+            n_below += st.block_acc[b, blk, 3]
         if control_due(st, b, n):
             st.overlap[b] = n_over / ti.max(st.n_sensors, 1)
         m = ti.f64(0.0)
         for i in range(st.nx):
             m += st.row_acc[b, i]
-        write_row(st, b, row, n, m * st.par[b].hx * st.par[b].hy, s_sum, n_safe)
+        write_row(st, b, row, n, m * st.par[b].hx * st.par[b].hy, s_sum, n_safe, n_below)
+        ledger_step(st, b, n)
 
 
 @ti.kernel
@@ -291,6 +387,7 @@ def substep_parallel(st: ti.template(), p: ti.i32, t: ti.f64):
     """One field substep rho[:, p] -> rho[:, 1-p], sources at time t."""
     for b, i in ti.ndrange(st.B, st.nx):
         diffusion.diffuse_row(st.rho, st.par, st.bc, b, p, i)
+        st.flux_row[b, i] = st.flux_row[b, i] + diffusion.row_inflow(st.rho, False, b, p, 0, st.par, st.bc, i, st.nx)
     for b in range(st.B):
         add_sources(st, b, 1 - p, t)
 
@@ -397,7 +494,12 @@ def copy_member_field(rho: ti.template(), b: ti.i32, p: ti.i32, out: ti.types.nd
 
 @ti.kernel
 def init_cells(st: ti.template()):
-    """Before the first control update the target is where the robot stands."""
+    """Before the first control update the target is where the robot stands;
+    the ledger's books are empty."""
+    for b, q in st.ledger:
+        st.ledger[b, q] = 0.0
+    for b, r, q in st.ledger_r:
+        st.ledger_r[b, r, q] = 0.0
     for b, r in ti.ndrange(st.B, st.n_robots):
         st.centroid[b, r, 0] = st.pos[b, r, 0]
         st.centroid[b, r, 1] = st.pos[b, r, 1]

@@ -16,9 +16,9 @@ def column_names(n_robots: int, gabriel: bool) -> list[str]:
     names = ["t", "mass", "sensor_sum", "safe_fraction"]
     if gabriel:
         names.append("overlap_fraction")
-    names.append("n_unavoidable")
+    names += ["n_unavoidable", "source_in", "released", "boundary_out", "overdose_fraction"]
     for i in range(1, n_robots + 1):
-        names += [f"{k}_{i}" for k in ("x", "y", "vx", "vy", "cx", "cy", "u", "d_obs")]
+        names += [f"{k}_{i}" for k in ("x", "y", "vx", "vy", "cx", "cy", "u", "d_obs", "released")]
     return names
 
 
@@ -27,9 +27,32 @@ def select_columns(rows: np.ndarray, n_robots: int, gabriel: bool) -> np.ndarray
     idx = [engine.C_T, engine.C_MASS, engine.C_SUM, engine.C_SAFE]
     if gabriel:
         idx.append(engine.C_OVERLAP)
-    idx.append(engine.C_UNAVOIDABLE)
+    idx += [engine.C_UNAVOIDABLE, engine.C_SOURCE_IN, engine.C_RELEASED, engine.C_BOUNDARY_OUT, engine.C_OVERDOSE]
     idx += list(range(engine.N_BASE, engine.N_BASE + engine.N_PER_ROBOT * n_robots))
     return rows[:, idx]
+
+
+def residuals(rows: np.ndarray) -> np.ndarray:
+    """The ledger's residual at every row (docs/model.md §13):
+    mass(n) - mass(0) - source_in(n) + released(n) + boundary_out(n)."""
+    m = rows[:, engine.C_MASS]
+    return m - m[0] - rows[:, engine.C_SOURCE_IN] + rows[:, engine.C_RELEASED] + rows[:, engine.C_BOUNDARY_OUT]
+
+
+def ledger(rows: np.ndarray) -> dict:
+    """Where the mass went: summary.json's ``ledger``."""
+    last = rows[-1]
+    return {"mass_initial": float(rows[0, engine.C_MASS]), "mass_final": float(last[engine.C_MASS]),
+            "source_in": float(last[engine.C_SOURCE_IN]), "released": float(last[engine.C_RELEASED]),
+            "boundary_out": float(last[engine.C_BOUNDARY_OUT]),
+            "max_residual": float(np.max(np.abs(residuals(rows))))}
+
+
+def ledger_line(led: dict) -> str:
+    """The ledger in one line, for the run summary."""
+    return (f"ledger: mass {led['mass_initial']:.6g} -> {led['mass_final']:.6g} = {led['mass_initial']:.6g}"
+            f" + source {led['source_in']:.6g} - released {led['released']:.6g}"
+            f" - boundary {led['boundary_out']:.6g} (largest residual {led['max_residual']:.2g})")
 
 
 def summarize(rows: np.ndarray, sc) -> dict:
@@ -51,6 +74,8 @@ def summarize(rows: np.ndarray, sc) -> dict:
         "max_rise_after_peak": float(max(rises.max(initial=0.0), 0.0)),
         "final_mass": float(rows[-1, engine.C_MASS]),
         "final_safe_fraction": float(safe[-1]),
+        "final_overdose_fraction": float(rows[-1, engine.C_OVERDOSE]),
+        "ledger": ledger(rows),
     }
     at = {}
     for sec in range(1, 6):

@@ -183,6 +183,18 @@ def report_markdown(table: list[dict], sc: Scenario, runs: dict) -> str:
         s = res.summary
         lines.append(f"| {k} | {100 * s['final_over_peak']:.1f} % | {s['t_peak']:.3f} | "
                      f"{100 * s['safe_fraction_at'].get('5', float('nan')):.1f} % |")
+    lines += ["", "## Where the mass went", "",
+              "The ledger of each run (docs/model.md §13): the field's mass at the end is its mass at the start "
+              "plus what the source put in, less the neutraliser released and what left through the boundary; "
+              "the residual is the largest gap over the run (round-off). Fig. 11 draws the CVT run's books over "
+              "time.", "",
+              "| run | mass at 0 | source in | released | boundary out | mass at T | largest residual |",
+              "| --- | --- | --- | --- | --- | --- | --- |"]
+    for k, res in runs.items():
+        g = res.summary["ledger"]
+        lines.append(f"| {k} | {g['mass_initial']:.6g} | {g['source_in']:.6g} | {g['released']:.6g} | "
+                     f"{g['boundary_out']:.3g} | {g['mass_final']:.6g} | {g['max_residual']:.1e} |")
+    lines += ["", "![Fig. 11](fig11_ledger.png)"]
     lines += ["", f"Precision {runs['cvt'].summary['precision']}. Where each run ran and how long it took "
               "(device, versions, timings) is in its folder's `run_info.json`, which is not committed: it",
               "differs from machine to machine, and everything in this folder that is committed does not.", ""]

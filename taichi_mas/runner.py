@@ -98,9 +98,12 @@ def save_snapshots(path: Path, sim: Simulation, snaps: dict) -> None:
 
 
 def run_scenario(sc: cfg.Scenario, out: str | Path | None = None, quiet: bool = False,
-                 render: bool | None = None, extra_trackers=(), label: str | None = None) -> Result:
+                 render: bool | None = None, extra_trackers=(), label: str | None = None,
+                 checkpoint: bool = False, resume: dict | None = None) -> Result:
     """Simulate sc; with `out`, write series.csv, summary.json, snapshots.npz
-    (and the animation when render is on)."""
+    (and the animation when render is on). checkpoint: save the run's state
+    to out every run.checkpoint_every seconds and on SIGINT or SIGTERM
+    (taichi_mas/checkpoint.py); resume: a checkpoint's payload to go on from."""
     sim = Simulation(sc)
     trackers = default_trackers(sim, quiet=quiet, label=label or sc.name)
     # the listed times and t = 0 (the layout figure); render.snapshots = [] keeps none
@@ -115,13 +118,35 @@ def run_scenario(sc: cfg.Scenario, out: str | Path | None = None, quiet: bool = 
         frames = FrameRecorder(sc, Path(out), quiet=quiet, progress=bar)
         trackers.append(frames)
     trackers.extend(extra_trackers)
+    ck = None
+    if (checkpoint or resume is not None) and out is not None:
+        from . import checkpoint as ckpt
+
+        config = cfg.to_dict(sc)
+        extra = {"config": config, "config_sha256": ckpt.config_digest(config), "precision": current().precision,
+                 "arch": current().requested_arch, "fast_math": current().fast_math, "engine": sim.engine}
+        extra["render"] = frames is not None
+        ck = ckpt.Checkpointer(Path(out), sc.run.checkpoint_every, list(trackers), extra)
+        trackers.append(ck)  # last: the others have handled a stop before it is saved
     t0 = time.perf_counter()
-    sim.run(trackers)
+    def load_checkpoint():
+        from . import checkpoint as ckpt
+
+        ckpt.restore(sim, trackers, resume)
+    try:
+        sim.run(trackers, restore=load_checkpoint if resume is not None else None)
+    except Exception:
+        next(t for t in trackers if isinstance(t, Progress)).end()  # the bar's line ends before the message
+        raise
     total = time.perf_counter() - t0
     rows = sim.series(0)
     summary = summary_of(sim, 0, rows)
     info = run_info_of(sim)
     info["total_time_s"] = total
+    if ck is not None:
+        info["checkpoints"] = {"saved": len(ck.saves), "seconds_each": ck.saves}
+        if resume is not None:
+            info["resumed_at_step"] = resume["n"]
     if frames is not None:
         summary["render"], info["render"] = frames.report()
     res = Result(sc, rows, summary, snaps.saved, Path(out) if out else None, info)
@@ -163,6 +188,7 @@ def one_screen(summary: dict, info: dict, out: Path | None = None, files: list |
         + (f"{100 * s['final_over_peak']:.1f} % of peak" if _finite(s["final_over_peak"]) else "no peak: the sum stays 0")
         + f"), monotone after peak: {s['monotone_after_peak']}",
         f"final mass      {s['final_mass']:.6g}",
+        "ledger          " + metrics.ledger_line(s["ledger"]).removeprefix("ledger: "),
         "safe sensors    " + (", ".join(f"t={k}s {100 * v:.1f}%" for k, v in s["safe_fraction_at"].items())
                               or f"{100 * s['final_safe_fraction']:.1f}% at the end (T is under the first 1 s sample)"),
     ]

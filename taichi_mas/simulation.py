@@ -115,10 +115,15 @@ class State:
             "cell_radius": ("f64", (B, nr)),
             "overlap": ("f64", (B,)),
             "overflow": ("i32", (B,)),
-            "block_acc": ("f64", (B, n_blocks, 3)),
+            "block_acc": ("f64", (B, n_blocks, 4)),  # per sensor block: sum, safe, in 2+ cells, overdosed
             "row_acc": ("f64", (B, sh.nx)),
+            # the ledger (docs/model.md §13): engine.L_* columns; per robot (released, this step's);
+            # per row the boundary inflow of the step's substeps so far
+            "ledger": ("f64", (B, 6)),
+            "ledger_r": ("f64", (B, nr, 2)),
+            "flux_row": ("f64", (B, sh.nx)),
             # the GPU driver's tree sums (engine.FAN): readings and safe counts, the mass
-            "sensor_fan": ("f64", (B, engine.fan_storage(sh.n_sensors), 2)),
+            "sensor_fan": ("f64", (B, engine.fan_storage(sh.n_sensors), 3)),
             "mass_fan": ("f64", (B, engine.fan_storage(sh.nx * sh.ny), 1)),
             "unavoidable_n": ("i32", (B,)),  # the robots whose collision this step was unavoidable
             "series": ("f64", (B, sh.chunk_rows + 1, engine.n_columns(sh.n_robots))),
@@ -424,11 +429,15 @@ class Simulation:
                 raise SimulationError(f"{sc.source_file or sc.name}: {' and '.join(what)} at t = "
                                       f"{self.n * sc.time.dt:g} s; raise that bound in [voronoi]")
 
-    def run(self, trackers=()) -> "Simulation":
-        """The whole run: T/dt steps and the final row, trackers notified."""
+    def run(self, trackers=(), restore=None) -> "Simulation":
+        """The whole run: T/dt steps and the final row, trackers notified.
+        restore: called after the trackers are initialized and before the
+        first step (a resumed run loads its checkpoint there)."""
         trackers = list(trackers)
         for tr in trackers:
             tr.initialize(self)
+        if restore is not None:
+            restore()
         stops = sorted({n for tr in trackers for n in tr.stops(self.n_total)} | {self.n_total})
         t0 = time.perf_counter()
         for stop in stops:

@@ -262,6 +262,8 @@ def substep(st: ti.template(), p: ti.i32, t: ti.f64):
     nx = ti.static(st.nx)
     for b, q in ti.ndrange(st.B, (nx + 1) // 2):
         i = 2 * q
+        for r in range(i, ti.min(i + 2, nx)):  # the ledger's boundary inflow (diffusion.row_inflow)
+            st.flux_row[b, r] = st.flux_row[b, r] + diffusion.row_inflow(st.rho, False, b, p, 0, st.par, st.bc, r, nx)
         if is_inner_pair(i, nx):
             update_pair(st.rho, flat_row(nx, b, p, i - 1), flat_row(nx, b, p, i), flat_row(nx, b, p, i + 1),
                         flat_row(nx, b, p, i + 2), st.rho, flat_row(nx, b, 1 - p, i), flat_row(nx, b, 1 - p, i + 1),
@@ -400,6 +402,10 @@ def sweep_strip(st: ti.template(), bl: ti.template(), t, src, dst, k, in_place):
             i = 2 * (m - s)
             lo = ti.max(0, r0 - (k - s))
             hi = ti.min(nx, r1 + (k - s))
+            if s > 0:  # the ledger's boundary inflow of substep s-1, for the strip's own rows only
+                for r in range(ti.max(i, r0), ti.min(i + 2, r1)):
+                    st.flux_row[b, r] = st.flux_row[b, r] + diffusion.row_inflow(
+                        bl.ring, True, b, 0, ring_row(t, s - 1, r), st.par, st.bc, r, nx)
             if s == 0:
                 for r in range(ti.max(i, lo), ti.min(i + 2, hi)):
                     if in_place and r < r0:

@@ -167,6 +167,12 @@ class Snapshots(Tracker):
         if sim.n in self.steps and sim.n not in self.saved:
             self.saved[sim.n] = capture(sim)
 
+    def checkpoint_state(self) -> dict:
+        return {"saved": self.saved}
+
+    def restore_state(self, state: dict) -> None:
+        self.saved = state["saved"]
+
 
 def capture(sim, b: int = 0) -> dict:
     """The state of member b now, as NumPy arrays (a copy; never on the hot path)."""

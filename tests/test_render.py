@@ -349,7 +349,7 @@ def test_mp4_without_imageio_ffmpeg_is_a_config_error(tmp_path):
 
 FIGURES = ["fig01_layout.png", "fig02_frame_t1.0s.png", "fig03_frame_t1.3s.png", "fig04_frame_t1.8s.png",
            "fig05_frame_t3.9s.png", "fig06_obstacle_distance.png", "fig07_trajectories.png",
-           "fig08_sensor_sum.png", "fig09_voronoi.png", "fig10_safe.png"]
+           "fig08_sensor_sum.png", "fig09_voronoi.png", "fig10_safe.png", "fig11_ledger.png"]
 
 
 def test_every_figure_is_drawn_from_the_files(tmp_path):

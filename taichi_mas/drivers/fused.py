@@ -12,7 +12,8 @@ import taichi as ti
 
 from .. import cells, diffusion
 from .. import params as I
-from ..engine import C_MASS, C_UNAVOIDABLE, SPREAD, add_sources, control_due, field_mass, is_active, robot_step, write_row
+from ..engine import (C_MASS, C_UNAVOIDABLE, SPREAD, add_sources, close_robot, close_step, control_due, field_mass,
+                      is_active, ledger_step, robot_step, write_row)
 
 
 @ti.func
@@ -21,6 +22,7 @@ def observe_member(st: ti.template(), b, n, p, row, with_mass):
     the mass column is left to the first substep, which sums it on the way."""
     s_sum = ti.f64(0.0)
     n_safe = 0
+    n_below = 0
     lo = st.par[b].safe_min
     hi = st.par[b].safe_max
     sd = st.par[b].noise_std
@@ -32,6 +34,7 @@ def observe_member(st: ti.template(), b, n, p, row, with_mass):
             r = cells.read_sensor(st, b, s, n, p, sd)
             s_sum += r
             n_safe += cells.is_safe(r, lo, hi)
+            n_below += cells.is_below(r, lo)
     if ti.static(st.n_robots > 0):
         if control_due(st, b, n):
             for r in range(st.n_robots):
@@ -62,6 +65,7 @@ def observe_member(st: ti.template(), b, n, p, row, with_mass):
                     val = cells.read_sensor(st, b, s, n, p, sd)
                     s_sum += val
                     n_safe += cells.is_safe(val, lo, hi)
+                    n_below += cells.is_below(val, lo)
                 acc += val
             st.cell_sum[b, r] = acc
         release_on = is_active(st, b, n) and st.ipar[b].mode != I.Mode.UNCONTROLLED
@@ -70,7 +74,8 @@ def observe_member(st: ti.template(), b, n, p, row, with_mass):
     mass = ti.f64(0.0)
     if with_mass:
         mass = field_mass(st, b, p)
-    write_row(st, b, row, n, mass, s_sum, n_safe)
+    write_row(st, b, row, n, mass, s_sum, n_safe, n_below)
+    ledger_step(st, b, n)
 
 
 @ti.func
@@ -83,14 +88,19 @@ def advance_member(st: ti.template(), b, n0, n_steps, p0, observe_last):
         if m < n_steps:
             t = n * st.par[b].dt
             dt_s = st.par[b].dt_s
+            inflow = ti.f64(0.0)
             for sub in range(st.substeps):
                 mass = ti.f64(0.0)
                 for i in range(st.nx):
                     mass += diffusion.diffuse_row(st.rho, st.par, st.bc, b, p, i)
+                    inflow += diffusion.row_inflow(st.rho, False, b, p, 0, st.par, st.bc, i, st.nx)
                 if sub == 0:  # the mass of rho(t_n), read by this pass anyway
                     st.series[b, m, C_MASS] = mass * st.par[b].hx * st.par[b].hy
                 add_sources(st, b, 1 - p, t + sub * dt_s)
                 p = 1 - p
+            close_step(st, b, inflow)
+            for r in range(st.n_robots):
+                close_robot(st, b, r)
             un = 0
             for r in range(st.n_robots):
                 un += robot_step(st, b, r, n)

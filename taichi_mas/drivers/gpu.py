@@ -65,6 +65,9 @@ class GPUFields:
         self.tree = g.field(ti.f64, (B, prims.tree_storage(n, True), 4))
         self.parts = g.field(ti.f64, (B, max(R, 1), prims.range_parts(n), 4))
         self.over = g.field(ti.f64, (B, prims.tree_storage(max(S, 1), False), 1))
+        K = max(st.n_sources + R, 1)  # the ledger's terms per point (source in, released, dropped), their tree
+        self.points = g.field(ti.f64, (B, prims.tree_storage(K, True), 3))
+        self.rows = g.field(ti.f64, (B, prims.tree_storage(st.nx, False), 1))  # the rows' boundary inflows
         node_bits = (st.nx * st.ny).bit_length()  # node keys 0 .. nx ny - 1, nx ny for "no share"
         self.actuators = Points(g, B, st.n_sources, R, node_bits) if sorts_actuators(st.n_sources, R) else None
         self.sources = Points(g, B, 0, st.n_sources, node_bits) if st.n_sources > engine.FAN else None
@@ -80,7 +83,8 @@ class GPUFields:
         node_bits = (sh.nx * sh.ny).bit_length()
         total = prims.Sorter.bytes(B, n, max(R, 1).bit_length())
         total += 8 * B * (4 * prims.tree_storage(n, True) + 4 * max(R, 1) * prims.range_parts(n)
-                          + prims.tree_storage(max(S, 1), False))
+                          + prims.tree_storage(max(S, 1), False)
+                          + 3 * prims.tree_storage(max(sh.n_sources + R, 1), True) + prims.tree_storage(sh.nx, False))
         for count, sorted_ in ((R, sorts_actuators(sh.n_sources, R)), (sh.n_sources, sh.n_sources > engine.FAN)):
             if sorted_:
                 total += prims.Sorter.bytes(B, 4 * count, node_bits) + 8 * B * 4 * count
@@ -321,7 +325,7 @@ def serial_iterations(sh) -> int:
 @ti.kernel
 def read_sensors(st: ti.template(), n: ti.i32, p: ti.i32, n_items: ti.i32):
     """Item 1: every reading, one thread a sensor; then the sum of readings
-    and the safe count as tree sums of fan-in FAN (level k's partial c adds
+    and the safe and overdosed counts as tree sums of fan-in FAN (level k's partial c adds
     level k-1's entries c*FAN ..), the total at the last offset."""
     if ti.static(st.B * st.n_sensors <= static_loop_cap()):
         for b, s in ti.ndrange(st.B, st.n_sensors):
@@ -335,12 +339,15 @@ def read_sensors(st: ti.template(), n: ti.i32, p: ti.i32, n_items: ti.i32):
         hi = st.par[b].safe_max
         acc = ti.f64(0.0)
         n_safe = ti.f64(0.0)
+        n_below = ti.f64(0.0)
         for s in range(c * engine.FAN, ti.min((c + 1) * engine.FAN, st.n_sensors)):
             v = ti.cast(st.reading[b, s], ti.f64)
             acc += v
             n_safe += cells.is_safe(v, lo, hi)
+            n_below += cells.is_below(v, lo)
         st.sensor_fan[b, c, 0] = acc
         st.sensor_fan[b, c, 1] = n_safe
+        st.sensor_fan[b, c, 2] = n_below
     prims.fold(st.sensor_fan, st.n_sensors, False, 2)
 
 
@@ -356,10 +363,11 @@ def _mass_chunk(st: ti.template(), b, c, p):
 
 
 @ti.kernel
-def record(st: ti.template(), n: ti.i32, p: ti.i32, row: ti.i32, n_chunks: ti.i32):
+def record(st: ti.template(), gf: ti.template(), n: ti.i32, p: ti.i32, row: ti.i32, n_chunks: ti.i32):
     """Items 3-4: the release rates, one thread a robot; the trapezoid mass
     as a tree sum (level 1: a thread per FAN nodes, n_chunks of them in all,
-    the run-time bound used past the dispatch limit); the row of step n."""
+    the run-time bound used past the dispatch limit); the row of step n;
+    the ledger's terms of step n, a thread a point, as a tree sum."""
     nodes = ti.static(engine.fan_levels(st.nx * st.ny))
     sens = ti.static(engine.fan_levels(st.n_sensors))
     per = ti.static(nodes[1])
@@ -380,10 +388,41 @@ def record(st: ti.template(), n: ti.i32, p: ti.i32, row: ti.i32, n_chunks: ti.i3
         last_s = ti.static(max(0, sum(sens[1:]) - 1))  # the tree's root (index 0 for one sensor or none)
         s_sum = st.sensor_fan[b, last_s, 0]
         n_safe = st.sensor_fan[b, last_s, 1]
+        n_below = st.sensor_fan[b, last_s, 2]
         mass = st.mass_fan[b, ti.static(max(0, sum(nodes[1:]) - 1)), 0]
-        engine.write_base(st, b, row, n, mass * st.par[b].hx * st.par[b].hy, s_sum, n_safe)
+        engine.write_base(st, b, row, n, mass * st.par[b].hx * st.par[b].hy, s_sum, n_safe, n_below)
     for b, r in ti.ndrange(st.B, st.n_robots):
         engine.record_robot(st, b, r, row, n)
+    for b, i in ti.ndrange(st.B, st.nx):
+        st.flux_row[b, i] = 0.0  # the substeps of step n add theirs (close_step)
+    K = ti.static(st.n_sources + st.n_robots)
+    for b, k in ti.ndrange(st.B, K):
+        src, rel, drop = engine.ledger_point(st, b, k, n)
+        gf.points[b, k, 0] = src
+        gf.points[b, k, 1] = rel
+        gf.points[b, k, 2] = drop
+    prims.fold(gf.points, max(K, 1), True, 1)
+    for b in range(st.B):
+        root = ti.static(prims.tree_storage(max(K, 1), True) - 1)
+        st.ledger[b, engine.L_STEP_SOURCE_IN] = gf.points[b, root, 0]
+        st.ledger[b, engine.L_STEP_RELEASED] = gf.points[b, root, 1]
+        st.ledger[b, engine.L_STEP_DROPPED] = gf.points[b, root, 2]
+
+
+@ti.kernel
+def close_step(st: ti.template(), gf: ti.template()):
+    """Item 5: the step's boundary inflow as a tree sum over the rows, and
+    its terms into the ledger's books."""
+    for b, c in ti.ndrange(st.B, ti.static(engine.fan_blocks(st.nx))):
+        acc = ti.f64(0.0)
+        for i in range(c * engine.FAN, ti.min((c + 1) * engine.FAN, st.nx)):
+            acc += st.flux_row[b, i]
+        gf.rows[b, c, 0] = acc
+    prims.fold(gf.rows, st.nx, False, 2)
+    for b in range(st.B):
+        engine.close_step(st, b, gf.rows[b, ti.static(prims.tree_storage(st.nx, False) - 1), 0])
+    for b, r in ti.ndrange(st.B, st.n_robots):
+        engine.close_robot(st, b, r)
 
 
 @ti.kernel
@@ -404,6 +443,9 @@ def substep(st: ti.template(), gf: ti.template(), p: ti.i32, t: ti.f64, n_nodes:
             f = e - b * nxy
             i = f // st.ny
             diffusion.diffuse_node(st.rho, st.par, st.bc, b, p, i, f - i * st.ny)
+    for b, i in ti.ndrange(st.B, st.nx):  # the ledger's boundary inflow (at most ny nodes a row)
+        st.flux_row[b, i] = st.flux_row[b, i] + diffusion.row_inflow(st.rho, False, b, p, 0, st.par, st.bc, i,
+                                                                     st.nx)
     if ti.static(not gf.sorted_sources and not gf.sorted_actuators):
         for b in range(st.B):
             engine.add_points(st, b, 1 - p, t, 0, st.n_sources + st.n_robots)
@@ -465,7 +507,10 @@ class GPUDriver(ParallelDriver):
         cell_sums(st, self.gf, n, st.B * st.n_robots * self.gf.parts.shape[2])
 
     def record(self, st, n: int, p: int, row: int) -> None:
-        record(st, n, p, row, st.B * engine.fan_levels(st.nx * st.ny)[1])
+        record(st, self.gf, n, p, row, st.B * engine.fan_levels(st.nx * st.ny)[1])
+
+    def close_step(self, st) -> None:
+        close_step(st, self.gf)
 
     def warm_field(self, st, p: int) -> None:
         if self.gf.actuators is not None:

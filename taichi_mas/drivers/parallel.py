@@ -6,7 +6,8 @@ use it. The order of a step (docs/model.md §11):
 2. when due, the cells and centroids (:func:`binning.update_cells`);
 3. the release rates and the row of step n (:func:`engine.record_parallel`);
 4. the field's substeps with sources and actuators (:func:`stencil.advance_field`);
-5. the robots and obstacles (:func:`engine.robots_parallel`).
+5. the step's terms into the ledger (:func:`engine.close_step_parallel`);
+6. the robots and obstacles (:func:`engine.robots_parallel`).
 """
 
 from __future__ import annotations
@@ -49,6 +50,7 @@ class ParallelDriver:
             if k == n_steps:
                 break
             self.advance_field(st, p, n * dt, s, dt / s)
+            self.close_step(st)
             self.move_robots(st, n, k)
 
     def observe(self, n: int, parity: int) -> None:
@@ -61,6 +63,10 @@ class ParallelDriver:
     def record(self, st, n: int, p: int, row: int) -> None:
         """Items 3-4: the release rates and the row, the sums combined in order."""
         engine.record_parallel(st, n, p, row)
+
+    def close_step(self, st) -> None:
+        """Item 5 (docs/model.md §13): the step's terms into the ledger's books."""
+        engine.close_step_parallel(st)
 
     def move_robots(self, st, n: int, row: int) -> None:
         """Item 6, a robot a thread."""

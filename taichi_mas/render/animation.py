@@ -203,6 +203,30 @@ class FrameRecorder(Tracker):
         }
         return what, timing
 
+    # --- checkpoints (taichi_mas/checkpoint.py) ------------------------------------------------
+    _STATE = ("pending", "pending_bytes", "encoded", "max_abs", "numbers", "waiting", "row_stats", "_rows_seen",
+              "n_frames", "fixed_early", "_done", "_palette", "norm", "trail", "trail_n", "_chunks", "_row",
+              "first_draw_s")
+
+    def checkpoint_state(self) -> dict:
+        """The frames so far and what the later ones need; an mp4 stream
+        already being written cannot be saved (its encoder holds the frames)."""
+        if self._writer is not None:
+            from ..checkpoint import CheckpointError
+
+            raise CheckpointError(f"{self.path}: an mp4 whose colour range was fixed during the run is being "
+                                  "written as it goes and cannot be checkpointed; set render.vmax, or "
+                                  "render.format = 'gif'")
+        return {k: getattr(self, k) for k in self._STATE}
+
+    def restore_state(self, state: dict) -> None:
+        for k, v in state.items():
+            setattr(self, k, v)
+        if self.norm is not None:
+            self.scene = raster.Scene.from_scenario(self.sc, self.norm)
+        if self._palette is not None:
+            self._palette_im = palette_image(self._palette)
+
     # --- capture -----------------------------------------------------------------------------
     def _capture(self, sim) -> None:
         if sim.n in self._done:

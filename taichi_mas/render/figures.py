@@ -121,7 +121,8 @@ def plot_dir(d: Path) -> list[Path]:
                  fig_trajectories(main, d / "fig07_trajectories.png"),
                  fig_sensor_sum(runs, d / "fig08_sensor_sum.png"),
                  fig_voronoi(main, d / "fig09_voronoi.png"),
-                 fig_safe(runs, d / "fig10_safe.png")):
+                 fig_safe(runs, d / "fig10_safe.png"),
+                 fig_ledger(main, d / "fig11_ledger.png")):
         if path is not None:
             out.append(path)
     return out
@@ -404,6 +405,27 @@ def fig_safe(runs: dict, path: Path) -> Path:
     return _save(fig, path)
 
 
+def fig_ledger(run: RunFiles, path: Path) -> Path | None:
+    """Where the mass went (docs/model.md §13): the field's mass and the
+    ledger's three cumulative terms over time; mass(0) + source_in -
+    released - boundary_out is the mass again, to round-off (the largest
+    residual in the title). None for a series written before the ledger."""
+    s = run.series
+    if "source_in" not in s:
+        return None
+    fig, ax = _time_plot()
+    res = s["mass"] - s["mass"][0] - s["source_in"] + s["released"] + s["boundary_out"]
+    ax.plot(s["t"], s["mass"], color="k", lw=2.0, label="mass of the field")
+    ax.plot(s["t"], s["source_in"], color="tab:red", lw=1.6, label="in from the sources (source_in)")
+    ax.plot(s["t"], s["released"], color="tab:blue", lw=1.6, label="neutraliser released (released)")
+    ax.plot(s["t"], s["boundary_out"], color="tab:green", lw=1.6, ls="--",
+            label="out through the boundary (boundary_out)")
+    ax.set_xlim(0, run.sc.time.T)
+    _finish_time_plot(ax, "mass", f"Fig. 11  Where the mass went (largest residual {np.max(np.abs(res)):.1g})",
+                      legend_loc="upper left")
+    return _save(fig, path)
+
+
 __all__ = ["plot_dir", "load_run", "RunFiles", "scenario_from_summary", "voronoi_cells", "fig_layout",
            "fig_frames", "fig_obstacle_distance", "fig_trajectories", "fig_sensor_sum", "fig_voronoi",
-           "fig_safe", "PAPER_MODES"]
+           "fig_safe", "fig_ledger", "PAPER_MODES"]

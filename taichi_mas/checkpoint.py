@@ -1,0 +1,282 @@
+"""Checkpoints: a run's whole state on disk, so that an interrupted run
+resumes and ends as if it had never stopped (the same series.csv,
+summary.json numbers and GIF, bit for bit).
+
+What is saved (``DIR/checkpoint.pkl``):
+
+- every Taichi field that outlives a step: the State's (the field at both
+  parities, robots, cells and their lists, the ledger's books, the rows
+  buffer), the parallel driver's tile lists (binning) and the GPU driver's
+  sorted cell lists; the per-member parameters are not, they come from the
+  config again;
+- the Simulation's step, parity and rows so far; the sensor noise needs no
+  state (a hash of seed, step and sensor);
+- the trackers' state: the snapshots so far, the animation's frames so far;
+- the config in full, the precision, the arch and the package version.
+
+The file is a header line (JSON: format, digest, what wrote it) and a
+pickled payload whose SHA-256 the header holds; a truncated or altered file
+fails the digest and is refused before anything is loaded. It is written to
+a temporary file in the same folder, flushed to disk and renamed over the
+old one, so a crash while writing leaves the previous checkpoint whole.
+Pickle runs code on load: a checkpoint is trusted data, so resume only
+checkpoints you wrote.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import os
+import pickle
+import signal
+import time
+from pathlib import Path
+
+import numpy as np
+import taichi as ti
+
+from .trackers import Tracker
+
+FORMAT = 1  # the layout of the payload; a change refuses older checkpoints
+NAME = "checkpoint.pkl"
+MAGIC = "taichi-mas checkpoint"
+
+
+class CheckpointError(Exception):
+    """A checkpoint that cannot be used: the message says why and what to do."""
+
+
+def path_in(out: Path) -> Path:
+    return Path(out) / NAME
+
+
+def config_digest(config: dict) -> str:
+    """The config's identity: its full echo (config.to_dict) without the path it was read from."""
+    c = {k: v for k, v in config.items() if k != "source_file"}
+    return hashlib.sha256(json.dumps(c, sort_keys=True).encode()).hexdigest()
+
+
+# --- the fields ------------------------------------------------------------------------------
+
+def _fields_of(obj, prefix: str) -> dict:
+    """name -> Taichi field, for the plain (non-struct) fields among obj's attributes."""
+    out = {}
+    for k, v in sorted(vars(obj).items()):
+        if isinstance(v, ti.Field) and not isinstance(v, ti.StructField):
+            out[f"{prefix}{k}"] = v
+    return out
+
+
+def state_fields(sim) -> dict:
+    """Every field of sim that a later step reads: the State's, and the
+    driver's own where it has them (binning's lists, the GPU driver's sorts)."""
+    from . import binning
+    from .drivers import gpu
+
+    st = sim.st
+    out = _fields_of(st, "st.")
+    if sim.engine == "parallel" and st.n_robots and st.n_sensors:
+        bn = binning.binner(st)
+        out.update(_fields_of(bn, "bn."))
+        out.update(_fields_of(bn.cs, "cs."))
+    if sim.engine == "gpu":
+        gf = gpu.fields_for(st)
+        out.update(_fields_of(gf, "gf."))
+        out.update(_fields_of(gf.cells, "gf.cells."))
+        for name in ("actuators", "sources"):
+            pts = getattr(gf, name)
+            if pts is not None:
+                out.update(_fields_of(pts, f"gf.{name}."))
+                out.update(_fields_of(pts.so, f"gf.{name}.so."))
+    return out
+
+
+def _read(f) -> np.ndarray:
+    from .fields import rows_to_numpy
+    from .runtime import llvm_backend
+
+    if f.shape and len(f.shape) >= 2 and not llvm_backend():
+        return rows_to_numpy(f)  # a whole-field read-back overflows a Vulkan dispatch
+    return f.to_numpy()
+
+
+def _write(f, a: np.ndarray) -> None:
+    from .fields import rows_from_numpy
+    from .runtime import llvm_backend
+
+    if f.shape and len(f.shape) >= 2 and not llvm_backend():
+        rows_from_numpy(f, a)
+    else:
+        f.from_numpy(a)
+
+
+# --- saving ----------------------------------------------------------------------------------
+
+def save(path: Path, sim, trackers, extra: dict) -> float:
+    """Write sim's state and the trackers' to path, atomically; returns the seconds it took."""
+    from . import __version__
+
+    t0 = time.perf_counter()
+    arrays = {name: _read(f) for name, f in state_fields(sim).items()}
+    payload = {
+        "n": sim.n, "parity": sim.parity, "rows": [r.copy() for r in sim.rows],
+        "wall_time_s": sim.wall_time_s, "fields": arrays,
+        "trackers": {type(tr).__name__: tr.checkpoint_state() for tr in trackers
+                     if hasattr(tr, "checkpoint_state")},
+        **extra,
+    }
+    body = pickle.dumps(payload, protocol=5)
+    header = {"magic": MAGIC, "format": FORMAT, "version": __version__, "sha256": hashlib.sha256(body).hexdigest(),
+              "bytes": len(body), "step": sim.n, "steps": sim.n_total, "config_sha256": extra["config_sha256"]}
+    path = Path(path)
+    tmp = path.with_name(path.name + ".tmp")
+    with open(tmp, "wb") as fh:
+        fh.write((json.dumps(header) + "\n").encode())
+        fh.write(body)
+        fh.flush()
+        os.fsync(fh.fileno())
+    os.replace(tmp, path)
+    return time.perf_counter() - t0
+
+
+# --- loading ---------------------------------------------------------------------------------
+
+def read(path: Path) -> dict:
+    """The payload of the checkpoint at path, checked whole; CheckpointError otherwise."""
+    path = Path(path)
+    fix = f"run the config again without --resume (taichi-mas run CONFIG --out {path.parent})"
+    try:
+        raw = path.read_bytes()
+    except OSError as e:
+        raise CheckpointError(f"{path}: cannot read the checkpoint ({e.strerror}); {fix}") from None
+    head, sep, body = raw.partition(b"\n")
+    try:
+        header = json.loads(head) if sep else None
+    except ValueError:
+        header = None
+    if not isinstance(header, dict) or header.get("magic") != MAGIC:
+        raise CheckpointError(f"{path}: not a taichi-mas checkpoint; {fix}")
+    if header.get("format") != FORMAT:
+        raise CheckpointError(f"{path}: written with checkpoint format {header.get('format')} (taichi-mas "
+                              f"{header.get('version')}), this taichi-mas reads format {FORMAT}; {fix}")
+    if len(body) != header.get("bytes") or hashlib.sha256(body).hexdigest() != header.get("sha256"):
+        raise CheckpointError(f"{path}: truncated or damaged ({len(body):,} of {header.get('bytes', 0):,} bytes, "
+                              f"or their digest differs); nothing was loaded; {fix}")
+    return pickle.loads(body)
+
+
+def restore(sim, trackers, payload: dict) -> None:
+    """Put the payload's state into sim (compiled first, so that its warm-up
+    changes nothing restored) and into the trackers (initialized first)."""
+    from . import binning
+
+    if not sim._compiled:
+        sim._warm_up()
+    arrays = payload["fields"]
+    if sim.engine == "parallel" and "cs.cand" in arrays:
+        _fit_candidates(sim, arrays)
+    have = state_fields(sim)
+    where = payload.get("path", "the checkpoint")
+    if set(have) != set(arrays):
+        raise CheckpointError(f"{where}: its fields ({len(arrays)}) are not this version's state layout "
+                              f"({len(have)}); run the config again without --resume")
+    for name, f in have.items():
+        if tuple(f.shape) != arrays[name].shape:
+            raise CheckpointError(f"{where}: field {name} is {arrays[name].shape} there and {tuple(f.shape)} "
+                                  "here: another state layout; run the config again without --resume")
+    for name, f in have.items():
+        _write(f, arrays[name])
+    if sim.engine == "parallel" and "cs.cand" in arrays:
+        binning.binner(sim.st)  # current for this Simulation (it is: warm-up made it so)
+    sim.n, sim.parity = payload["n"], payload["parity"]
+    sim.rows = list(payload["rows"])
+    sim.wall_time_s = payload["wall_time_s"]
+    states = payload["trackers"]
+    for tr in trackers:
+        if hasattr(tr, "restore_state") and type(tr).__name__ in states:
+            tr.restore_state(states[type(tr).__name__])
+
+
+def _fit_candidates(sim, arrays) -> None:
+    """The tile lists grow when a Lloyd step needs more room (binning); give
+    this run's lists the checkpoint's capacities before loading them."""
+    from . import binning
+    from .binning.binner import Candidates
+
+    st = sim.st
+    bn = binning.binner(st)
+    cs = bn.cs
+    shared = (arrays["cs.cand"].shape[0] - cs.fixed) // st.B
+    gab = arrays["cs.gcand"].shape[0] // st.B
+    if shared != cs.shared_capacity or gab != cs.gabriel_capacity:
+        bn.cs = Candidates(st.B, bn.n_tiles, shared, gab, st.gabriel)
+
+
+# --- the tracker that saves ------------------------------------------------------------------
+
+class Interrupted(Exception):
+    """The run stopped on SIGINT or SIGTERM after saving its checkpoint."""
+
+    def __init__(self, signum: int, path: Path, n: int, n_total: int, t: float):
+        self.signum, self.path, self.n, self.n_total, self.t = signum, path, n, n_total, t
+        super().__init__(f"interrupted ({signal.Signals(signum).name}) at step {n:,} of {n_total:,} "
+                         f"(t = {t:g} s); saved {path}; resume with: taichi-mas run --resume {path.parent}")
+
+
+class Checkpointer(Tracker):
+    """Saves a checkpoint every ``every`` seconds of wall time (0: never) and
+    when SIGINT or SIGTERM arrives, at the next of its stops (about 200 a
+    run), after the other trackers have handled it; then, on a signal,
+    raises Interrupted. The checkpoint goes once the run has finished."""
+
+    def __init__(self, out: Path, every: float, trackers: list, extra: dict, clock=time.monotonic):
+        self.path = path_in(out)
+        self.every = every
+        self.trackers = trackers  # whose state goes into the checkpoint
+        self.extra = extra
+        self.clock = clock
+        self.signum = 0
+        self.saves = []  # seconds each save took
+        self._last = None
+        self._old = {}
+
+    def stops(self, n_total: int):
+        k = max(1, n_total // 200)
+        return range(k, n_total + 1, k)
+
+    def initialize(self, sim) -> None:
+        self._last = self.clock()
+        for s in (signal.SIGINT, signal.SIGTERM):
+            try:
+                self._old[s] = signal.signal(s, self._on_signal)
+            except ValueError:  # not the main thread: no handlers, periodic saves only
+                pass
+
+    def _on_signal(self, signum, frame) -> None:
+        if self.signum:  # a second one: stop at once
+            self._restore_handlers()
+            raise KeyboardInterrupt
+        self.signum = signum
+
+    def _restore_handlers(self) -> None:
+        for s, old in self._old.items():
+            signal.signal(s, old)
+        self._old = {}
+
+    def handle(self, sim) -> None:
+        finished = sim.n >= sim.n_total
+        due = not finished and self.every > 0 and self.clock() - self._last >= self.every
+        if self.signum or due:
+            self.path.parent.mkdir(parents=True, exist_ok=True)
+            self.saves.append(save(self.path, sim, self.trackers, self.extra))
+            self._last = self.clock()
+        if self.signum:
+            self._restore_handlers()
+            raise Interrupted(self.signum, self.path, sim.n, sim.n_total, sim.t)
+        if finished:  # the steps are done: a signal while the files are written stops the program as usual
+            self._restore_handlers()
+
+    def finalize(self, sim) -> None:
+        self._restore_handlers()
+        self.path.unlink(missing_ok=True)

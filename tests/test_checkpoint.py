@@ -1,0 +1,120 @@
+"""Checkpoint and resume (taichi_mas/checkpoint.py): a run interrupted by
+SIGINT after its first checkpoint, then resumed, ends with the same
+series.csv, summary.json and GIF as a run that was never interrupted, bit
+for bit; a damaged, foreign or mismatched checkpoint is refused in one
+line and nothing is loaded."""
+
+import json
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import pytest
+
+PAPER = "configs/paper_icma05.toml"
+# long enough to interrupt (about 10 s here), short enough for the suite;
+# frames every 100 steps, so the GIF has frames from before and after the stop
+SLOW = ["--set", "grid.nx=121", "--set", "grid.ny=121", "--set", "time.T=1.2", "--set", "render.stride=100",
+        "--set", "render.width=320", "--set", "render.height=160", "--set", "render.snapshots=[0.3, 1.0]",
+        "--set", "run.checkpoint_every=0.5"]
+
+
+def cli(args, **kw):
+    env = {**os.environ, "MPLBACKEND": "Agg"}
+    return subprocess.run([sys.executable, "-m", "taichi_mas.cli", *args], capture_output=True, text=True, env=env,
+                          **kw)
+
+
+def outputs(d: Path) -> dict:
+    summary = json.loads((d / "summary.json").read_text())
+    summary["config"].pop("source_file", None)
+    summary.get("render", {}).pop("path", None)
+    return {"series": (d / "series.csv").read_bytes(), "summary": summary,
+            "gif": (d / "paper_icma05.gif").read_bytes(), "snapshots": (d / "snapshots.npz").exists()}
+
+
+@pytest.fixture(scope="module")
+def uninterrupted(tmp_path_factory):
+    d = tmp_path_factory.mktemp("whole") / "o"
+    r = cli(["run", PAPER, *SLOW, "--quiet", "--out", str(d)])
+    assert r.returncode == 0, r.stderr
+    assert not (d / "checkpoint.pkl").exists()  # gone once the run has finished
+    return outputs(d)
+
+
+def test_an_interrupted_run_resumes_bit_for_bit(tmp_path, uninterrupted):
+    d = tmp_path / "o"
+    env = {**os.environ, "MPLBACKEND": "Agg"}
+    p = subprocess.Popen([sys.executable, "-m", "taichi_mas.cli", "run", PAPER, *SLOW, "--quiet", "--out", str(d)],
+                         stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=env)
+    ck = d / "checkpoint.pkl"
+    t0 = time.monotonic()
+    while not ck.exists() and p.poll() is None and time.monotonic() - t0 < 120:
+        time.sleep(0.05)
+    assert ck.exists(), "no checkpoint came before the run ended"
+    p.send_signal(signal.SIGINT)
+    out, err = p.communicate(timeout=120)
+    assert p.returncode == 130, (p.returncode, err)
+    lines = err.strip().splitlines()
+    assert len(lines) == 1 and f"taichi-mas run --resume {d}" in lines[0], err
+    assert not (d / "series.csv").exists()  # nothing written as if it had finished
+    r = cli(["run", "--resume", str(d), "--quiet"])
+    assert r.returncode == 0, r.stderr
+    got = outputs(d)
+    assert got["series"] == uninterrupted["series"]
+    assert got["summary"] == uninterrupted["summary"]
+    assert got["gif"] == uninterrupted["gif"]
+    assert not ck.exists()
+
+
+@pytest.fixture(scope="module")
+def checkpoint(tmp_path_factory):
+    """A checkpoint of a short run, made by interrupting it at once."""
+    d = tmp_path_factory.mktemp("ck") / "o"
+    env = {**os.environ, "MPLBACKEND": "Agg"}
+    p = subprocess.Popen([sys.executable, "-m", "taichi_mas.cli", "run", PAPER, *SLOW, "--quiet", "--out", str(d)],
+                         stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=env)
+    time.sleep(1.0)
+    p.send_signal(signal.SIGTERM)
+    _, err = p.communicate(timeout=120)
+    assert p.returncode == 143, err
+    return d / "checkpoint.pkl"
+
+
+def _refused(r, *words):
+    lines = r.stderr.strip().splitlines()
+    assert r.returncode != 0 and len(lines) == 1, r.stderr
+    for w in words:
+        assert w in lines[0], lines[0]
+
+
+def test_a_truncated_checkpoint_is_refused(tmp_path, checkpoint):
+    d = tmp_path / "o"
+    d.mkdir()
+    b = checkpoint.read_bytes()
+    (d / "checkpoint.pkl").write_bytes(b[:len(b) // 2])
+    _refused(cli(["run", "--resume", str(d)]), "truncated or damaged", "nothing was loaded")
+    (d / "checkpoint.pkl").write_bytes(b"not a checkpoint\n" + b[:100])
+    _refused(cli(["run", "--resume", str(d)]), "not a taichi-mas checkpoint")
+
+
+def test_a_checkpoint_of_another_config_is_refused(checkpoint):
+    r = cli(["run", PAPER, "--resume", str(checkpoint.parent)])  # the paper as it is, not SLOW's
+    _refused(r, "another config", "--resume")
+
+
+def test_a_checkpoint_of_another_layout_is_refused(tmp_path, checkpoint):
+    d = tmp_path / "o"
+    d.mkdir()
+    head, _, body = checkpoint.read_bytes().partition(b"\n")
+    h = json.loads(head)
+    h["format"] = 0
+    (d / "checkpoint.pkl").write_bytes(json.dumps(h).encode() + b"\n" + body)
+    _refused(cli(["run", "--resume", str(d)]), "format 0")
+
+
+def test_resume_without_a_checkpoint_is_refused(tmp_path):
+    _refused(cli(["run", "--resume", str(tmp_path)]), "cannot read the checkpoint")

@@ -163,6 +163,11 @@ def read(path: Path) -> dict:
     if len(body) != header.get("bytes") or hashlib.sha256(body).hexdigest() != header.get("sha256"):
         raise CheckpointError(f"{path}: truncated or damaged ({len(body):,} of {header.get('bytes', 0):,} bytes, "
                               f"or their digest differs); nothing was loaded; {fix}")
+    from . import __version__
+
+    if header.get("version") != __version__:
+        raise CheckpointError(f"{path}: written by taichi-mas {header.get('version')}, this is {__version__}, "
+                              f"whose numbers may differ; {fix}")
     return pickle.loads(body)
 
 
@@ -171,13 +176,21 @@ def restore(sim, trackers, payload: dict) -> None:
     changes nothing restored) and into the trackers (initialized first)."""
     from . import binning
 
+    from .runtime import current
+
+    where = payload.get("path", "the checkpoint")
+    ran = (payload["ran_on"], payload["engine"])
+    here = (current().arch, sim.engine)
+    if ran != here:
+        raise CheckpointError(f"{where}: the run ran on {ran[0]} with the {ran[1]} driver, and would go on here "
+                              f"on {here[0]} with the {here[1]} driver, which rounds differently; resume it where "
+                              "it ran (the same --arch and run.engine), or run the config again without --resume")
     if not sim._compiled:
         sim._warm_up()
     arrays = payload["fields"]
     if sim.engine == "parallel" and "cs.cand" in arrays:
         _fit_candidates(sim, arrays)
     have = state_fields(sim)
-    where = payload.get("path", "the checkpoint")
     if set(have) != set(arrays):
         raise CheckpointError(f"{where}: its fields ({len(arrays)}) are not this version's state layout "
                               f"({len(have)}); run the config again without --resume")
@@ -226,12 +239,18 @@ class Interrupted(Exception):
 
 class Checkpointer(Tracker):
     """Saves a checkpoint every ``every`` seconds of wall time (0: never) and
-    when SIGINT or SIGTERM arrives, at the next of its stops (about 200 a
-    run), after the other trackers have handled it; then, on a signal,
-    raises Interrupted. The checkpoint goes once the run has finished."""
+    when SIGINT or SIGTERM arrives, at the next of its stops (20 a run, 100
+    for a long one) or another tracker's, after the other trackers have
+    handled it; then, on a signal, raises Interrupted."""
 
-    def __init__(self, out: Path, every: float, trackers: list, extra: dict, clock=time.monotonic):
+    def __init__(self, out: Path, every: float, trackers: list, extra: dict, n_updates: int = 20,
+                 clock=time.monotonic):
+        """n_updates: its stops a run, at the progress bar's steps
+        (trackers.update_count), so that in a terminal it adds none; a stop
+        ends a kernel launch, so a stop every few steps would slow a small
+        grid several times over."""
         self.path = path_in(out)
+        self.n_updates = n_updates
         self.every = every
         self.trackers = trackers  # whose state goes into the checkpoint
         self.extra = extra
@@ -242,7 +261,7 @@ class Checkpointer(Tracker):
         self._old = {}
 
     def stops(self, n_total: int):
-        k = max(1, n_total // 200)
+        k = max(1, n_total // self.n_updates)
         return range(k, n_total + 1, k)
 
     def initialize(self, sim) -> None:
@@ -254,7 +273,7 @@ class Checkpointer(Tracker):
                 pass
 
     def _on_signal(self, signum, frame) -> None:
-        if self.signum:  # a second one: stop at once
+        if self.signum:  # a second one: stop at once, saving nothing more
             self._restore_handlers()
             raise KeyboardInterrupt
         self.signum = signum
@@ -267,16 +286,41 @@ class Checkpointer(Tracker):
     def handle(self, sim) -> None:
         finished = sim.n >= sim.n_total
         due = not finished and self.every > 0 and self.clock() - self._last >= self.every
-        if self.signum or due:
-            self.path.parent.mkdir(parents=True, exist_ok=True)
-            self.saves.append(save(self.path, sim, self.trackers, self.extra))
-            self._last = self.clock()
         if self.signum:
-            self._restore_handlers()
+            self.release()
+            try:
+                self._save(sim)
+            except (CheckpointError, OSError) as e:
+                raise CheckpointError(f"interrupted at step {sim.n:,} of {sim.n_total:,}, but no checkpoint could "
+                                      f"be saved ({e}); nothing is left to resume") from None
             raise Interrupted(self.signum, self.path, sim.n, sim.n_total, sim.t)
+        if due:
+            try:
+                self._save(sim)
+            except (CheckpointError, OSError) as e:  # the run goes on; the next periodic saves are off
+                import warnings
+
+                warnings.warn(f"checkpoints are off for the rest of this run: {e}")
+                self.every = 0.0
         if finished:  # the steps are done: a signal while the files are written stops the program as usual
-            self._restore_handlers()
+            self.release()
+
+    def _save(self, sim) -> None:
+        self.path.parent.mkdir(parents=True, exist_ok=True)
+        try:
+            self.saves.append(save(self.path, sim, self.trackers, self.extra))
+        except BaseException:
+            self.path.with_name(self.path.name + ".tmp").unlink(missing_ok=True)
+            raise
+        self._last = self.clock()
+
+    def release(self) -> None:
+        """Give SIGINT and SIGTERM back to whoever had them."""
+        self._restore_handlers()
 
     def finalize(self, sim) -> None:
-        self._restore_handlers()
+        self.release()
+
+    def done(self) -> None:
+        """The run's files are written: the checkpoint has nothing left to resume."""
         self.path.unlink(missing_ok=True)

@@ -179,7 +179,7 @@ def _resume(args) -> int:
     path = ckpt.path_in(d)
     payload = ckpt.read(path)
     payload["path"] = str(path)
-    sc = scenario_from_summary({"config": payload["config"]}, path)
+    sc = scenario_from_summary({"config": payload["config"]}, Path(payload["source_file"] or path))
     if ckpt.config_digest(cfg.to_dict(sc)) != payload["config_sha256"]:
         raise ckpt.CheckpointError(f"{path}: its config does not read back the same here (another taichi-mas "
                                    "version?); run the config again without --resume")
@@ -192,10 +192,18 @@ def _resume(args) -> int:
     elif args.overrides:
         raise ckpt.CheckpointError(f"--set does not apply to --resume: {path} holds its run's config; "
                                    f"resume it as it was (taichi-mas run --resume {d})")
-    for flag, saved, given in (("--precision", payload["precision"], args.precision),
-                               ("--fast-math", payload["fast_math"], args.fast_math)):
-        if given != saved and (flag != "--precision" or given != "f64"):  # f64: the default, not a choice
-            raise ckpt.CheckpointError(f"{path}: the run had {flag} {saved}, not {given}; resume without {flag}")
+    # the run's own precision, fast-math, arch and rendering go on; a flag that asks for others is refused
+    asked = [("--precision f32", args.precision == "f32" and payload["precision"] != "f32"),
+             ("--fast-math", args.fast_math and not payload["fast_math"]),
+             (f"--arch {args.arch}", args.arch is not None and args.arch != payload["arch"]),
+             ("--no-render", args.no_render and payload["render"]),
+             (f"--out {args.out}", args.out is not None and Path(args.out).resolve() != d.resolve())]
+    for flag, differs in asked:
+        if differs:
+            raise ckpt.CheckpointError(f"{flag} does not apply to --resume: {path} goes on as its run was "
+                                       f"(precision {payload['precision']}, arch {payload['arch']}"
+                                       f"{', fast-math' if payload['fast_math'] else ''}"
+                                       f"{'' if payload['render'] else ', no render'}); resume without it")
     _budget([[sc]], payload["precision"], render=payload["render"])
     runtime.init(payload["arch"], payload["precision"], seed=sc.run.seed, fast_math=payload["fast_math"])
     res = run_scenario(sc, d, quiet=args.quiet, render=payload["render"], resume=payload)

@@ -192,7 +192,7 @@ def diffuse_row(rho: ti.template(), par: ti.template(), bc: ti.template(), b, p,
 # --- the ledger's boundary term (docs/model.md §13) ----------------------------------
 
 @ti.func
-def node_inflow(par: ti.template(), bc: ti.template(), b, i, j, v, nx, ny):
+def node_inflow(par: ti.template(), bc: ti.template(), b, i, j, v, nx, ny, real: ti.template()):
     """The mass one substep brings into the field through node (i, j), whose
     value before the substep is v: zero inside; at a Robin node the ghost
     node's surplus, k dt_s (C1 + C2 v) / h per unit of the node's area in
@@ -200,7 +200,9 @@ def node_inflow(par: ti.template(), bc: ti.template(), b, i, j, v, nx, ny):
     k dt_s (C - v) / h^2. Summed with the trapezoid weights over all nodes
     this is the substep's change of the mass M, because the scheme's other
     terms cancel pairwise (the ghost node's factor 2 against the half
-    weight of an edge node)."""
+    weight of an edge node). The coefficients are the scheme's own, in the
+    field's precision `real` (row_terms, robin_ghost, side_value), so an
+    f32 run's books hold its f32 constants, not their f64 originals."""
     fixed, _ = fixed_value(par, bc, b, i, j, nx, ny)
     out = ti.f64(0.0)
     if not fixed:
@@ -208,41 +210,21 @@ def node_inflow(par: ti.template(), bc: ti.template(), b, i, j, v, nx, ny):
         hy = par[b].hy
         kd = par[b].k * par[b].dt_s
         acc = ti.f64(0.0)
-        for d in ti.static(range(4)):  # -x, +x, -y, +y
-            at_side = (i == 0) if d == 0 else ((i == nx - 1) if d == 1 else ((j == 0) if d == 2 else (j == ny - 1)))
+        for d in range(4):  # -x, +x, -y, +y (a loop, not unrolled: one copy of fixed_value below)
+            ii = i + (-1 if d == 0 else (1 if d == 1 else 0))
+            jj = j + (-1 if d == 2 else (1 if d == 3 else 0))
             h = hx if d < 2 else hy
-            if at_side:  # a Robin side (a Dirichlet one would have fixed the node)
+            cd = ti.cast(ti.cast(kd / (h * h), real), ti.f64)  # cx or cy of row_terms
+            if ii < 0 or ii >= nx or jj < 0 or jj >= ny:  # on a Robin side (a Dirichlet one fixes the node)
                 side = X0 if d == 0 else (X1 if d == 1 else (Y0 if d == 2 else Y1))
-                acc += kd * 2.0 * (bc[b, side].c1 + bc[b, side].c2 * v) / h
+                g, a = robin_ghost(bc, b, side, h, real)
+                acc += cd * (ti.cast(g, ti.f64) + ti.cast(a, ti.f64) * v)
             else:
-                ii = i - 1 if d == 0 else (i + 1 if d == 1 else i)
-                jj = j - 1 if d == 2 else (j + 1 if d == 3 else j)
                 nfixed, c = fixed_value(par, bc, b, ii, jj, nx, ny)
                 if nfixed:
-                    acc += kd * (c - v) / (h * h)
+                    acc += cd * (ti.cast(ti.cast(c, real), ti.f64) - v)
         out = trapezoid_weight(i, j, nx, ny) * hx * hy * acc
     return out
-
-
-@ti.func
-def row_inflow(src: ti.template(), flat: ti.template(), b, p, row, par: ti.template(), bc: ti.template(), i,
-               nx: ti.template()):
-    """sum_j node_inflow over row i, from src before the substep: row `row`
-    of src's flat (rows, ny) view (flat, the stencil's addressing) or
-    src[b, p, i, :]; nx, the grid's rows. Only the rows next to an x side
-    and the two nodes next to each y side can be non-zero, so only they are
-    visited."""
-    ny = ti.static(src.shape[3])
-    acc = ti.f64(0.0)
-    if closed(bc, b):
-        pass  # zero-flux Robin sides all round: every term is exactly 0 (the paper's walls), so none is added
-    elif i <= 1 or i >= nx - 2:
-        for j in range(ny):
-            acc += node_inflow(par, bc, b, i, j, _value(src, flat, b, p, row, i, j), nx, ny)
-    else:
-        for j in ti.static(edge_columns(ny)):
-            acc += node_inflow(par, bc, b, i, j, _value(src, flat, b, p, row, i, j), nx, ny)
-    return acc
 
 
 @ti.func
@@ -255,9 +237,27 @@ def closed(bc: ti.template(), b):
     return shut
 
 
-def edge_columns(ny: int) -> list[int]:
-    """The columns next to a y side and on it: 0, 1, ny-2, ny-1 (once each)."""
-    return sorted({0, 1, ny - 2, ny - 1})
+@ti.func
+def row_inflow(src: ti.template(), flat: ti.template(), b, p, row, par: ti.template(), bc: ti.template(), i,
+               nx: ti.template()):
+    """sum_j node_inflow over row i, from src before the substep: row `row`
+    of src's flat (rows, ny) view (flat, the stencil's addressing) or
+    src[b, p, i, :]; nx, the grid's rows. Only the rows next to an x side
+    and the two nodes next to each y side can be non-zero, so only they are
+    visited (none where the walls are zero-flux all round, the paper's:
+    every term would be exactly 0)."""
+    ny = ti.static(src.shape[3])
+    acc = ti.f64(0.0)
+    if not closed(bc, b):
+        every = i <= 1 or i >= nx - 2
+        if ti.static(ny <= 4):
+            every = True  # the 4 columns would repeat one
+        for q in range(ny if every else 4):
+            j = q
+            if not every and q >= 2:
+                j = ny - 4 + q  # 0, 1, ny-2, ny-1
+            acc += node_inflow(par, bc, b, i, j, _value(src, flat, b, p, row, i, j), nx, ny, src.dtype)
+    return acc
 
 
 @ti.func

@@ -123,10 +123,13 @@ def run_scenario(sc: cfg.Scenario, out: str | Path | None = None, quiet: bool = 
         from . import checkpoint as ckpt
 
         config = cfg.to_dict(sc)
-        extra = {"config": config, "config_sha256": ckpt.config_digest(config), "precision": current().precision,
-                 "arch": current().requested_arch, "fast_math": current().fast_math, "engine": sim.engine}
+        extra = {"config": config, "config_sha256": ckpt.config_digest(config), "source_file": sc.source_file,
+                 "precision": current().precision, "arch": current().requested_arch, "ran_on": current().arch,
+                 "fast_math": current().fast_math, "engine": sim.engine}
         extra["render"] = frames is not None
-        ck = ckpt.Checkpointer(Path(out), sc.run.checkpoint_every, list(trackers), extra)
+        from .trackers import update_count
+
+        ck = ckpt.Checkpointer(Path(out), sc.run.checkpoint_every, list(trackers), extra, n_updates=update_count(sim))
         trackers.append(ck)  # last: the others have handled a stop before it is saved
     t0 = time.perf_counter()
     def load_checkpoint():
@@ -138,6 +141,9 @@ def run_scenario(sc: cfg.Scenario, out: str | Path | None = None, quiet: bool = 
     except Exception:
         next(t for t in trackers if isinstance(t, Progress)).end()  # the bar's line ends before the message
         raise
+    finally:
+        if ck is not None:
+            ck.release()
     total = time.perf_counter() - t0
     rows = sim.series(0)
     summary = summary_of(sim, 0, rows)
@@ -161,6 +167,8 @@ def run_scenario(sc: cfg.Scenario, out: str | Path | None = None, quiet: bool = 
         res.files = ["series.csv", "summary.json", "run_info.json"] + (["snapshots.npz"] if snaps.saved else [])
         metrics.write_json(out / "summary.json", summary)
         metrics.write_json(out / "run_info.json", info)
+        if ck is not None:
+            ck.done()  # only now: a failure while writing leaves the checkpoint to resume from
     return res
 
 

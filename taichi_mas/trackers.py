@@ -196,13 +196,19 @@ def capture(sim, b: int = 0) -> dict:
 SHORT_RUN_NODE_UPDATES = 1e9  # about a second of stepping: below it the bar moves in 5 % steps
 
 
-def default_trackers(sim, quiet: bool = False, label: str = "run"):
-    # every update stops the run for a chunk's rows (0.2 ms each on the paper
-    # run: 100 updates made its 9.6 ms of stepping 30 ms, 20 make it 12.8)
+def update_count(sim) -> int:
+    """How often the progress bar (and the checkpointer, at the same steps)
+    stops a run: every update stops it for a chunk's rows (0.2 ms each on
+    the paper run: 100 updates made its 9.6 ms of stepping 30 ms, 20 make it
+    12.8), so a short run gets 20, a long one 100."""
     work = sim.shape.B * sim.shape.nx * sim.shape.ny * sim.shape.substeps * sim.n_total
-    n_updates = 100 if work > SHORT_RUN_NODE_UPDATES else 20
+    return 100 if work > SHORT_RUN_NODE_UPDATES else 20
+
+
+def default_trackers(sim, quiet: bool = False, label: str = "run"):
+    n_updates = update_count(sim)
     return [Progress(sim.n_total, enabled=False if quiet else None, label=label, n_updates=n_updates),
             NaNCheck(interval=max(1, min(sim.n_total, 500)))]
 
 
-__all__ = ["Tracker", "Progress", "NaNCheck", "Diverged", "Snapshots", "capture", "default_trackers"]
+__all__ = ["Tracker", "Progress", "NaNCheck", "Diverged", "Snapshots", "capture", "default_trackers", "update_count"]

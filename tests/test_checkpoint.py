@@ -15,9 +15,9 @@ from pathlib import Path
 import pytest
 
 PAPER = "configs/paper_icma05.toml"
-# long enough to interrupt (about 10 s here), short enough for the suite;
+# long enough to interrupt (about 3 s of steps here, the parallel driver), short enough for the suite;
 # frames every 100 steps, so the GIF has frames from before and after the stop
-SLOW = ["--set", "grid.nx=121", "--set", "grid.ny=121", "--set", "time.T=1.2", "--set", "render.stride=100",
+SLOW = ["--set", "grid.nx=201", "--set", "grid.ny=201", "--set", "time.T=2.4", "--set", "render.stride=100",
         "--set", "render.width=320", "--set", "render.height=160", "--set", "render.snapshots=[0.3, 1.0]",
         "--set", "run.checkpoint_every=0.5"]
 
@@ -29,9 +29,8 @@ def cli(args, **kw):
 
 
 def outputs(d: Path) -> dict:
-    summary = json.loads((d / "summary.json").read_text())
-    summary["config"].pop("source_file", None)
-    summary.get("render", {}).pop("path", None)
+    # the same bytes but for the output folder's name (the animation's path)
+    summary = (d / "summary.json").read_bytes().replace(str(d).encode(), b"OUT")
     return {"series": (d / "series.csv").read_bytes(), "summary": summary,
             "gif": (d / "paper_icma05.gif").read_bytes(), "snapshots": (d / "snapshots.npz").exists()}
 
@@ -77,7 +76,9 @@ def checkpoint(tmp_path_factory):
     env = {**os.environ, "MPLBACKEND": "Agg"}
     p = subprocess.Popen([sys.executable, "-m", "taichi_mas.cli", "run", PAPER, *SLOW, "--quiet", "--out", str(d)],
                          stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=env)
-    time.sleep(1.0)
+    t0 = time.monotonic()  # the first periodic checkpoint: the handlers are in place by then
+    while not (d / "checkpoint.pkl").exists() and p.poll() is None and time.monotonic() - t0 < 120:
+        time.sleep(0.05)
     p.send_signal(signal.SIGTERM)
     _, err = p.communicate(timeout=120)
     assert p.returncode == 143, err
@@ -114,6 +115,12 @@ def test_a_checkpoint_of_another_layout_is_refused(tmp_path, checkpoint):
     h["format"] = 0
     (d / "checkpoint.pkl").write_bytes(json.dumps(h).encode() + b"\n" + body)
     _refused(cli(["run", "--resume", str(d)]), "format 0")
+
+
+def test_resume_with_flags_of_another_run_is_refused(checkpoint):
+    _refused(cli(["run", "--resume", str(checkpoint.parent), "--precision", "f32"]), "--precision f32",
+             "does not apply to --resume")
+    _refused(cli(["run", "--resume", str(checkpoint.parent), "--no-render"]), "--no-render")
 
 
 def test_resume_without_a_checkpoint_is_refused(tmp_path):

@@ -68,7 +68,7 @@ def test_the_ledger_closes_f64(case, driver):
 @pytest.mark.parametrize("case", ["paper, cvt", "robin walls", "dirichlet sides"])
 def test_the_ledger_closes_f32(case, f32):
     sc = config.load(PAPER, CASES[case] + T)
-    for driver in ("fused", "gpu"):
+    for driver in ("fused", "parallel", "gpu"):
         check(Simulation(sc, engine_name=driver).run().series(0), sc, "f32")
 
 

@@ -315,7 +315,8 @@ def serial_iterations(sh) -> int:
     gather = 4 * max(R, sh.n_sources) + engine.FAN  # a node's run of shares
     search = (S * mo).bit_length() + 2  # a cell's start
     return max(per_robot, per_sensor, node_loop, chunk_loop, serial_points, gather, search,
-               6 + 8 * R,  # a row of the series (copy_rows, upload)
+               engine.n_columns(R),  # a row of the series (copy_rows, upload)
+               5 * sh.substeps + 4,  # a point's ledger terms over the substeps
                engine.FAN + 2,  # a block of a sort pass
                4 * (engine.FAN + 2 + len(engine.fan_levels(S * mo))),  # a range sum's piece, 4 columns
                4 * (engine.FAN + 1),  # a level of a tree sum, up to 4 columns (the cells')
@@ -565,12 +566,19 @@ def parallel_extents(sh) -> dict[str, list[tuple[str, int, int]]]:
             + tree("cells' values", pairs) \
             + [("a piece of a cell's range", B * R * prims.range_parts(pairs), B * R * prims.range_parts(pairs) * FAN),
                ("a robot: its pieces in order", B * R, B * R * prims.range_parts(pairs))]
+    K = max(sh.n_sources + R, 1)
     out["record"] = tree("mass", sh.nx * sh.ny) + [("a robot: release rate, its columns", B * R, B * R),
-                                                    ("a member: its columns", B, B)]
+                                                    ("a member: its columns", B, B),
+                                                    ("a point: its ledger terms over the substeps", B * K,
+                                                     B * K * sh.substeps)] \
+        + tree("ledger terms", K)
+    out["close_step"] = [("a block of rows: their boundary inflow", B * -(-sh.nx // FAN), B * sh.nx)] \
+        + tree("rows' inflow", sh.nx)[1:] + [("a robot: its release into the books", B * R, B * R)]
     acts, srcs = sorts_actuators(sh.n_sources, R), sh.n_sources > FAN
     if acts:
         out["sort_actuators"] = sort("actuator", 4 * R, (sh.nx * sh.ny).bit_length())
-    out["substep"] = [("a node: the stencil", nodes, nodes)] + (
+    out["substep"] = [("a node: the stencil", nodes, nodes),
+                      ("a row: its boundary inflow (the ledger)", B * sh.nx, B * 4 * (sh.nx + sh.ny))] + (
         points("point sources", sh.n_sources, srcs, False) + points("actuators", R, acts, True) if acts or srcs
         else points("point sources and actuators", sh.n_sources + R, False, False))
     out["robots_parallel"] = [("a robot: forces, motion", B * R, B * R), ("a member: the unavoidable count", B, B)]

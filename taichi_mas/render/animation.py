@@ -214,9 +214,9 @@ class FrameRecorder(Tracker):
         if self._writer is not None:
             from ..checkpoint import CheckpointError
 
-            raise CheckpointError(f"{self.path}: an mp4 whose colour range was fixed during the run is being "
-                                  "written as it goes and cannot be checkpointed; set render.vmax, or "
-                                  "render.format = 'gif'")
+            raise CheckpointError(f"{self.path}: an mp4 whose frames outgrew the buffer is being written as it "
+                                  "goes and cannot be checkpointed; use render.format = 'gif', a larger "
+                                  "render.stride, or run.checkpoint_every = 0")
         return {k: getattr(self, k) for k in self._STATE}
 
     def restore_state(self, state: dict) -> None:

@@ -161,8 +161,8 @@ def read(path: Path) -> dict:
         raise CheckpointError(f"{path}: written with checkpoint format {header.get('format')} (taichi-mas "
                               f"{header.get('version')}), this taichi-mas reads format {FORMAT}; {fix}")
     if len(body) != header.get("bytes") or hashlib.sha256(body).hexdigest() != header.get("sha256"):
-        raise CheckpointError(f"{path}: truncated or damaged ({len(body):,} of {header.get('bytes', 0):,} bytes, "
-                              f"or their digest differs); nothing was loaded; {fix}")
+        raise CheckpointError(f"{path}: truncated or damaged ({len(body):,} of the {header.get('bytes', 0):,} bytes "
+                              f"after its header, or their digest differs); nothing was loaded; {fix}")
     from . import __version__
 
     if header.get("version") != __version__:

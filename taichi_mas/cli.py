@@ -186,9 +186,9 @@ def _resume(args) -> int:
     if args.config is not None:
         mine = cfg.load(args.config, args.overrides)
         if ckpt.config_digest(cfg.to_dict(mine)) != payload["config_sha256"]:
-            raise ckpt.CheckpointError(f"{path} was written by another config than {args.config} with these "
-                                       f"--set values; resume it alone (taichi-mas run --resume {d}), or run "
-                                       f"{args.config} into another --out")
+            given = f"{args.config}" + (" with these --set values" if args.overrides else "")
+            raise ckpt.CheckpointError(f"{path} was written by another config than {given}; resume it alone "
+                                       f"(taichi-mas run --resume {d}), or run {args.config} into another --out")
     elif args.overrides:
         raise ckpt.CheckpointError(f"--set does not apply to --resume: {path} holds its run's config; "
                                    f"resume it as it was (taichi-mas run --resume {d})")

@@ -72,8 +72,8 @@ def test_gpu_driver_on_a_grid_for_the_parallel_driver():
 MANY = ["robots.layout=grid", "robots.count=100", "time.T=0.3", "robots.t_react=0.05", "render.enabled=false"]
 
 
-@pytest.mark.parametrize("model", ["exact", "gabriel"])
-def test_gpu_driver_with_more_points_than_a_thread_adds(model):
+@pytest.mark.parametrize("model", ["exact", pytest.param("gabriel", marks=pytest.mark.slow)])
+def test_gpu_driver_with_more_points_than_a_thread_adds(model):  # Gabriel's sentinel slots: the paper case too
     # 100 robots: the actuators' shares go through the sort by node (more
     # than engine.FAN points) and the cell keys need two radix passes
     sc = config.load(PAPER, MANY + [f"voronoi.model={model}", "voronoi.max_overlap=8"])

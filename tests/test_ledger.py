@@ -8,8 +8,9 @@ twice, so it moves the mass by at most about 4 eps times the mass of |rho|,
 which never exceeds what has entered the books in absolute value (the scale
 below: |mass| at its largest plus the three terms' magnitudes). After N
 substeps: |residual| <= 4 N eps scale. Measured: 6e-16 to 1.5e-15 of the
-scale in f64, 4e-8 to 9e-8 in f32, over 1,000 substeps (a few eps: the
-roundings mostly cancel), so the bound has a margin of about 10^3.
+scale in f64, 4e-8 to 9e-8 in f32, over 1,000 substeps (T = 2 s; a few
+eps: the roundings mostly cancel), so the bound has a margin of about
+10^3. The tests run T = 1 s (500 substeps) to keep the suite short.
 """
 
 import numpy as np
@@ -20,7 +21,7 @@ from taichi_mas.simulation import Simulation
 
 PAPER = "configs/paper_icma05.toml"
 EPS = {"f64": 2.0 ** -52, "f32": 2.0 ** -23}
-T = ["time.T=2.0", "render.enabled=false"]
+T = ["time.T=1.0", "render.enabled=false"]
 CASES = {
     "paper, cvt": [],
     "paper, uniform": ["control.mode=uniform"],
@@ -28,8 +29,8 @@ CASES = {
     "robin walls": ["boundary.x0.C1=0.01", "boundary.y1.C2=-0.5", "boundary.x1.C1=-0.004", "boundary.x1.C2=-0.3"],
     "dirichlet sides": ["boundary.x1.type=dirichlet", "boundary.x1.C=0.003", "boundary.y0.type=dirichlet",
                         "boundary.y0.C=0.0"],
-    "moving source": ["sources.0.waypoints=[[0.05, 0.2], [0.9, 0.95]]", "sources.0.speed=0.6",
-                      "boundary.y1.type=dirichlet", "boundary.y1.C=0.0"],
+    "moving source": ["sources.0.waypoints=[[0.05, 0.1], [0.9, 0.1]]", "sources.0.speed=0.6",
+                      "boundary.y0.type=dirichlet", "boundary.y0.C=0.0"],
 }
 
 

@@ -143,9 +143,10 @@ FIXES_32 = {
 
 
 def estimate(scenarios: Scenario | list[Scenario], precision: str = "f64", render: bool | None = None,
-             engine: str | None = None, chunk_steps: int | None = None) -> Budget:
+             engine: str | None = None, chunk_steps: int | None = None, checkpoint: bool = False) -> Budget:
     """The budget of one batch (B = len(scenarios)); render: whether the
-    animation is written (None: render.enabled)."""
+    animation is written (None: render.enabled); checkpoint: whether the run
+    saves checkpoints (`taichi-mas run --out`: taichi_mas/checkpoint.py)."""
     from . import engine as eng
     from .layouts import sensor_count
     from .simulation import SENSOR_BLOCK, Shape, State, default_chunk_steps, engine_for
@@ -213,6 +214,12 @@ def estimate(scenarios: Scenario | list[Scenario], precision: str = "f64", rende
         # kept views, encoded frames, the renderer's fields, RENDER_PROCESS_BYTES
         parts["animation"] = (min(BUFFER_BYTES, n_frames * nvx * nvy * 4) + n_frames * rd.width * rd.height
                               + rd.width * rd.height * 40 + nvx * nvy * 32 + RENDER_PROCESS_BYTES)
+    if checkpoint:
+        # a save holds a copy of every field it reads and the pickled bytes of
+        # them at once, and pickling grows its buffer as it goes (measured:
+        # a peak of 2.5x the fields), besides the rows so far (copied, pickled)
+        state = parts["fields"] + parts.get("tiles", 0) + parts.get("GPU driver's sorts", 0)
+        parts["checkpoint save"] = 3 * state + 2 * (sc.n_steps + 1) * n_cols * 8
     setup = S * 120  # positions, the bilinear stencil and their temporaries
     if sc.initial.type == "file":
         setup += nodes * 16  # the file's array and its f64 copy

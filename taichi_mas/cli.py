@@ -204,7 +204,7 @@ def _resume(args) -> int:
                                        f"(precision {payload['precision']}, arch {payload['arch']}"
                                        f"{', fast-math' if payload['fast_math'] else ''}"
                                        f"{'' if payload['render'] else ', no render'}); resume without it")
-    _budget([[sc]], payload["precision"], render=payload["render"])
+    _budget([[sc]], payload["precision"], render=payload["render"], checkpoint=True)
     runtime.init(payload["arch"], payload["precision"], seed=sc.run.seed, fast_math=payload["fast_math"])
     res = run_scenario(sc, d, quiet=args.quiet, render=payload["render"], resume=payload)
     if not args.quiet:
@@ -224,7 +224,7 @@ def check(config: str, overrides=(), precision: str = "f64") -> str:
         from .sweep import load_spec
 
         plan = load_spec(config, overrides)  # every member built and validated
-    bud = estimate(sc, precision).refuse_if_too_big()
+    bud = estimate(sc, precision, checkpoint=True).refuse_if_too_big()  # what `taichi-mas run` would need
     lines = [f"{config}: ok — {sc.grid.nx} x {sc.grid.ny} nodes, {sc.n_steps} steps of {sc.time.dt} s, "
              f"{sc.substeps} substep(s) each (stable bound: {sc.stable_substeps()}), "
              f"{_n(sc.n_robots, 'robot')}, {_n(len(sc.obstacles), 'obstacle')}, {_n(len(sc.sources), 'source')}"]
@@ -238,15 +238,15 @@ def _n(k: int, what: str) -> str:
     return f"{k} {what}" + ("" if k == 1 else "s")
 
 
-def _budget(batches, precision: str, render: bool) -> None:
+def _budget(batches, precision: str, render: bool, checkpoint: bool = False) -> None:
     """Refuse runs that cannot fit in memory, warn about very long ones, before
     any allocation: batches, each a list of scenarios, run one after another
-    in this process (budget.combine)."""
+    in this process (budget.combine); checkpoint: `run --out` saves them."""
     import warnings
 
     from .budget import combine, estimate
 
-    bud = combine([estimate(b, precision, render=render) for b in batches]).refuse_if_too_big()
+    bud = combine([estimate(b, precision, render=render, checkpoint=checkpoint) for b in batches]).refuse_if_too_big()
     if bud.warning():
         warnings.warn(bud.warning())
 
@@ -268,7 +268,7 @@ def _dispatch(args) -> int:
         if sc.sweep:
             warnings.warn(f"{args.config} has a [sweep] table, which `taichi-mas run` ignores: running its base "
                           f"scenario only (`taichi-mas sweep {args.config} --out DIR` runs the members)")
-        _budget([[sc]], args.precision, render=not args.no_render and sc.render.enabled)
+        _budget([[sc]], args.precision, render=not args.no_render and sc.render.enabled, checkpoint=True)
         out = prepare_out(args.out or Path("out") / Path(args.config).stem)
         runtime.init(args.arch, args.precision, seed=sc.run.seed, fast_math=args.fast_math)
         from .runner import one_screen, run_scenario

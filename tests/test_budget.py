@@ -50,6 +50,25 @@ def test_gpu_driver_part_is_what_the_driver_allocates(sets):
     assert estimate(sc, "f64", render=False, engine="gpu").parts["GPU driver's sorts"] == field_bytes(*objs)
 
 
+def test_checkpoint_part_covers_what_a_save_holds(tmp_path):
+    # a save's peak of NumPy memory (tracemalloc sees numpy's buffers): the
+    # copies of the fields and their pickled bytes, both at once
+    import tracemalloc
+
+    from taichi_mas import checkpoint
+
+    sc = config.load(PAPER, ["grid.nx=257", "grid.ny=257", "time.T=0.02", "render.enabled=false"])
+    sim = Simulation(sc)
+    sim.advance(5)
+    part = estimate(sc, "f64", render=False, checkpoint=True).parts["checkpoint save"]
+    assert "checkpoint save" not in estimate(sc, "f64", render=False).parts
+    tracemalloc.start()
+    checkpoint.save(tmp_path / "c.pkl", sim, [], {"config_sha256": "x"})
+    _, peak = tracemalloc.get_traced_memory()
+    tracemalloc.stop()
+    assert peak <= part <= 3 * peak, (peak, part)
+
+
 def test_tiles_and_rings_parts_are_near_the_allocation():
     # the Lloyd step's tiles and the blocking rings are sized by formulas of
     # their own modules; the estimate must stay within a quarter of them

@@ -214,7 +214,7 @@ def estimate(scenarios: Scenario | list[Scenario], precision: str = "f64", rende
         # kept views, encoded frames, the renderer's fields, RENDER_PROCESS_BYTES
         parts["animation"] = (min(BUFFER_BYTES, n_frames * nvx * nvy * 4) + n_frames * rd.width * rd.height
                               + rd.width * rd.height * 40 + nvx * nvy * 32 + RENDER_PROCESS_BYTES)
-    if checkpoint:
+    if checkpoint and sc.run.checkpoint_every > 0:  # with 0 only a signal saves, and may not fit
         # a save holds a copy of every field it reads and the pickled bytes of
         # them at once, and pickling grows its buffer as it goes (measured:
         # a peak of 2.5x the fields), besides the rows so far (copied, pickled)

@@ -62,6 +62,8 @@ def test_checkpoint_part_covers_what_a_save_holds(tmp_path):
     sim.advance(5)
     part = estimate(sc, "f64", render=False, checkpoint=True).parts["checkpoint save"]
     assert "checkpoint save" not in estimate(sc, "f64", render=False).parts
+    never = config.load(PAPER, ["run.checkpoint_every=0"])
+    assert "checkpoint save" not in estimate(never, "f64", render=False, checkpoint=True).parts
     tracemalloc.start()
     checkpoint.save(tmp_path / "c.pkl", sim, [], {"config_sha256": "x"})
     _, peak = tracemalloc.get_traced_memory()

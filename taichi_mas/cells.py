@@ -91,6 +91,24 @@ def is_below(r, lo):
 
 
 @ti.func
+def read_sensors(st: ti.template(), b, s0, s1, n, p):
+    """Readings s0 .. s1-1 of member b at step n, in sensor order: their
+    sum, and how many are safe and how many overdosed."""
+    lo = st.par[b].safe_min
+    hi = st.par[b].safe_max
+    sd = st.par[b].noise_std
+    s_sum = ti.f64(0.0)
+    n_safe = 0
+    n_below = 0
+    for s in range(s0, s1):
+        r = read_sensor(st, b, s, n, p, sd)
+        s_sum += r
+        n_safe += is_safe(r, lo, hi)
+        n_below += is_below(r, lo)
+    return s_sum, n_safe, n_below
+
+
+@ti.func
 def sensor_q(st: ti.template(), s):
     return vec2(st.sensor_q[s, 0], st.sensor_q[s, 1])
 

@@ -314,17 +314,8 @@ def robot_step(st: ti.template(), b, r, n):
 def read_parallel(st: ti.template(), n: ti.i32, p: ti.i32):
     """Item 1, and the cell update of item 2 when due."""
     for b, blk in ti.ndrange(st.B, st.n_blocks):
-        s_sum = ti.f64(0.0)
-        n_safe = 0
-        n_below = 0
-        lo = st.par[b].safe_min
-        hi = st.par[b].safe_max
-        sd = st.par[b].noise_std
-        for s in range(blk * st.block, ti.min((blk + 1) * st.block, st.n_sensors)):
-            r = cells.read_sensor(st, b, s, n, p, sd)
-            s_sum += r
-            n_safe += cells.is_safe(r, lo, hi)
-            n_below += cells.is_below(r, lo)
+        s_sum, n_safe, n_below = cells.read_sensors(st, b, blk * st.block,
+                                                    ti.min((blk + 1) * st.block, st.n_sensors), n, p)
         st.block_acc[b, blk, 0] = s_sum
         st.block_acc[b, blk, 1] = n_safe
         st.block_acc[b, blk, 3] = n_below

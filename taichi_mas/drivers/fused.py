@@ -30,11 +30,7 @@ def observe_member(st: ti.template(), b, n, p, row, with_mass):
     if ti.static(st.n_robots == 0 or st.gabriel):
         due = True  # read in sensor order below
     if due:
-        for s in range(st.n_sensors):
-            r = cells.read_sensor(st, b, s, n, p, sd)
-            s_sum += r
-            n_safe += cells.is_safe(r, lo, hi)
-            n_below += cells.is_below(r, lo)
+        s_sum, n_safe, n_below = cells.read_sensors(st, b, 0, st.n_sensors, n, p)
     if ti.static(st.n_robots > 0):
         if control_due(st, b, n):
             for r in range(st.n_robots):

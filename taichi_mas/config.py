@@ -57,11 +57,21 @@ class Diffusion:
 
 
 @dataclass(frozen=True)
+class Segment:
+    range: tuple[float, ...] = ()  # [from, to] along the side [length]: y on x0/x1, x on y0/y1 (docs/model.md §3)
+    type: str = ""  # "dirichlet" | "robin", as a side's; required
+    C: float = 0.0  # Dirichlet value [concentration]
+    C1: float = 0.0  # Robin constant [concentration/length]
+    C2: float = 0.0  # Robin coefficient [1/length]
+
+
+@dataclass(frozen=True)
 class Side:
     type: str = "robin"  # "dirichlet": rho = C; "robin": d rho/dn = C1 + C2 rho (paper eqs. 4-5)
     C: float = 0.0  # Dirichlet value [concentration]
     C1: float = 0.0  # Robin constant [concentration/length]
     C2: float = 0.0  # Robin coefficient [1/length]
+    segments: tuple[Segment, ...] = ()  # parts of the side with a condition of their own ([[boundary.<side>.segments]])
 
 
 @dataclass(frozen=True)
@@ -518,6 +528,41 @@ def _inside(src, key, pt, sc: Scenario, keys=()):
                           key=(*(keys or (key,)), "grid.Lx", "grid.Ly"))
 
 
+def _segments(src, sc: Scenario, name: str) -> None:
+    """The segments of one side: a type, finite constants, a range inside the
+    side that holds at least one node, no node in two segments (docs/model.md §3)."""
+    from .boundary import segment_nodes, side_axis
+
+    axis, length, h = side_axis(sc, name)
+    taken = {}  # node index -> the segment holding it
+    for k, seg in enumerate(getattr(sc.boundary, name).segments):
+        key = f"boundary.{name}.segments.{k}"
+        if not seg.type:
+            raise ConfigError(f"{src}: {key} needs a type: type = 'dirichlet' (with C) or 'robin' (with C1, C2)",
+                              key=f"{key}.type")
+        _choice(src, f"{key}.type", seg.type, CHOICES["boundary.*.type"])
+        for a in ("C", "C1", "C2"):
+            _finite(src, f"{key}.{a}", getattr(seg, a))
+        if len(seg.range) != 2 or not all(math.isfinite(v) for v in seg.range):
+            raise ConfigError(f"{src}: {key}.range = {list(seg.range)} must be two finite numbers [from, to], the "
+                              f"{axis} the segment spans along side {name}", key=f"{key}.range")
+        lo, hi = seg.range
+        if not 0 <= lo <= hi <= length:
+            raise ConfigError(f"{src}: {key}.range = [{lo:g}, {hi:g}] must satisfy 0 <= from <= to <= {length:g} "
+                              f"(side {name} spans {axis} in [0, {length:g}])",
+                              key=(f"{key}.range", "grid.Lx", "grid.Ly"))
+        n0, n1 = segment_nodes(sc, name, seg)
+        if n0 > n1:
+            raise ConfigError(f"{src}: {key}.range = [{lo:g}, {hi:g}] holds no node: the nodes of side {name} lie "
+                              f"every {h:.6g} in {axis}; widen it to hold one", key=(f"{key}.range", "grid.nx", "grid.ny"))
+        for n in range(n0, n1 + 1):
+            if n in taken:
+                raise ConfigError(f"{src}: {key} and boundary.{name}.segments.{taken[n]} both hold the node at "
+                                  f"{axis} = {n * h:.6g}: a node has one condition; end one of them a node short "
+                                  f"(nodes lie every {h:.6g})", key=(f"{key}.range", f"boundary.{name}.segments.{taken[n]}.range"))
+            taken[n] = k
+
+
 def validate(sc: Scenario) -> None:
     """Every range check in one place; raises ConfigError."""
     s = sc.source_file or "<config>"
@@ -565,6 +610,7 @@ def validate(sc: Scenario) -> None:
         for a in ("C", "C1", "C2"):
             if not math.isfinite(getattr(side, a)):
                 raise ConfigError(f"{s}: boundary.{name}.{a} must be finite", key=f"boundary.{name}.{a}")
+        _segments(s, sc, name)
     ini = sc.initial
     _choice(s, "initial.type", ini.type, CHOICES["initial.type"])
     _finite(s, "initial.amplitude", ini.amplitude)

@@ -22,97 +22,116 @@ from .params import X0, X1, Y0, Y1
 
 
 @ti.func
-def is_dirichlet(bc: ti.template(), b, side):
-    return bc[b, side].dirichlet == 1.0
+def is_dirichlet(bc: ti.template(), b, side, n):
+    """Node n along `side` (j on an x side, i on a y side) holds a Dirichlet value."""
+    return bc[b, side, n].dirichlet == 1.0
 
 
 @ti.func
 def fixed_value(par: ti.template(), bc: ti.template(), b, i, j, nx, ny):
-    """(is the node Dirichlet, its value), with the corner rule of docs/model.md §3."""
+    """(is node (i, j) Dirichlet, its value), with the corner rule of
+    docs/model.md §3: the y side's condition at the node first, then the x side's."""
     fixed = False
     val = ti.f64(0.0)
-    if (j == 0 and is_dirichlet(bc, b, Y0)) or (j == ny - 1 and is_dirichlet(bc, b, Y1)):
+    if (j == 0 and is_dirichlet(bc, b, Y0, i)) or (j == ny - 1 and is_dirichlet(bc, b, Y1, i)):
         fixed = True
-        side = Y0 if j == 0 else Y1
-        val = bc[b, side].c
-    elif (i == 0 and is_dirichlet(bc, b, X0)) or (i == nx - 1 and is_dirichlet(bc, b, X1)):
+        val = bc[b, Y0 if j == 0 else Y1, i].c
+    elif (i == 0 and is_dirichlet(bc, b, X0, j)) or (i == nx - 1 and is_dirichlet(bc, b, X1, j)):
         fixed = True
-        side = X0 if i == 0 else X1
-        val = bc[b, side].c
+        val = bc[b, X0 if i == 0 else X1, j].c
     return fixed, val
 
 
 # --- the boundary rule of docs/model.md §3, for both field paths -------------------
-# (diffuse_row here; stencil.update_row and stencil.y_ends for large grids)
+# (diffuse_row here; stencil.update_row and stencil.y_ends for large grids).
+# Every condition is read per node (bc[b, side, n]): a side's segments
+# (taichi_mas.boundary) are rows of that table like any other.
 
 @ti.func
-def side_value(bc: ti.template(), b, side, real: ti.template()):
-    """C of a Dirichlet side, in the field's precision."""
-    return ti.cast(bc[b, side].c, real)
-
-
-@ti.func
-def robin_ghost(bc: ti.template(), b, side, h, real: ti.template()):
-    """(g, a): the ghost node beyond a Robin side is rho_inner + g + a rho_b,
-    g = 2h C1 and a = 2h C2 (d rho/dn = C1 + C2 rho by central differences)."""
-    return ti.cast(2.0 * h * bc[b, side].c1, real), ti.cast(2.0 * h * bc[b, side].c2, real)
+def side_value(bc: ti.template(), b, side, n, real: ti.template()):
+    """C of Dirichlet node n along `side`, in the field's precision."""
+    return ti.cast(bc[b, side, n].c, real)
 
 
 @ti.func
-def x_ghost(par: ti.template(), bc: ti.template(), b, i, nx, real: ti.template()):
-    """(gx, ax) of row i: the x ghost terms at i = 0 and nx-1, zero inside."""
+def robin_ghost(bc: ti.template(), b, side, n, h, real: ti.template()):
+    """(g, a): the ghost node beyond Robin node n of `side` is
+    rho_inner + g + a rho_b, g = 2h C1 and a = 2h C2 (d rho/dn = C1 + C2 rho
+    by central differences)."""
+    return ti.cast(2.0 * h * bc[b, side, n].c1, real), ti.cast(2.0 * h * bc[b, side, n].c2, real)
+
+
+@ti.func
+def x_ghost(par: ti.template(), bc: ti.template(), b, i, j, nx, real: ti.template()):
+    """(gx, ax) of node (i, j): the x ghost terms at i = 0 and nx-1, zero inside."""
     hx = par[b].hx
     gx = ti.cast(0.0, real)
     ax = ti.cast(0.0, real)
     if i == 0:
-        gx, ax = robin_ghost(bc, b, X0, hx, real)
+        gx, ax = robin_ghost(bc, b, X0, j, hx, real)
     if i == nx - 1:
-        gx, ax = robin_ghost(bc, b, X1, hx, real)
+        gx, ax = robin_ghost(bc, b, X1, j, hx, real)
     return gx, ax
 
 
 @ti.func
-def x_fixed_row(bc: ti.template(), b, i, nx):
-    """Row i is a Dirichlet x side (its nodes hold C but where a Dirichlet y side wins)."""
-    return (i == 0 and is_dirichlet(bc, b, X0)) or (i == nx - 1 and is_dirichlet(bc, b, X1))
+def x_fixed(bc: ti.template(), b, i, j, nx):
+    """Node (i, j) lies on an x side that is Dirichlet there."""
+    return (i == 0 and is_dirichlet(bc, b, X0, j)) or (i == nx - 1 and is_dirichlet(bc, b, X1, j))
 
 
 @ti.func
 def edge_node(c, xm, xp, gx, ax, ym, yp, cx, cy):
-    """One node of rows 0 or nx-1 (j inside): explicit Euler with the x ghost
-    terms folded in, so the row loop has no branch."""
+    """One node with j inside: explicit Euler with the x ghost terms folded
+    in (zero off the x sides), so the row loop has no branch."""
     lap_x = xm + xp + gx + ax * c - 2 * c
     lap_y = ym + yp - 2 * c
     return c + cx * lap_x + cy * lap_y
 
 
 @ti.func
-def y_end_node(par: ti.template(), bc: ti.template(), b, e, c, xm, xp, yn, gx, ax, cx, cy, x_fixed, i,
-               real: ti.template()):
-    """Node j = 0 (e = 0) or ny-1 (e = 1) of row i after the substep, from its
-    value c, its x neighbours xm, xp and its y neighbour yn inside: a
-    Dirichlet y side wins over everything (corners included), then a
-    Dirichlet x side, else the Robin ghost in y (and in x at i = 0, nx-1)."""
-    side = Y0 if e == 0 else Y1
-    out = ti.cast(0.0, real)
-    if is_dirichlet(bc, b, side):
-        out = side_value(bc, b, side, real)
-    elif not x_fixed:
-        gy, ay = robin_ghost(bc, b, side, par[b].hy, real)
-        lap_x = xm + xp + gx + ax * c - 2 * c
-        lap_y = 2 * yn + gy + ay * c - 2 * c
-        out = c + cx * lap_x + cy * lap_y
+def x_side_node(par: ti.template(), bc: ti.template(), b, i, j, nx, c, xm, xp, ym, yp, cx, cy,
+                real: ti.template()):
+    """Node (i, j) of row 0 or nx-1, j inside: the x side's value where the
+    side is Dirichlet at j, else edge_node with the Robin ghost at j."""
+    out = c
+    if x_fixed(bc, b, i, j, nx):
+        out = side_value(bc, b, X0 if i == 0 else X1, j, real)
     else:
-        out = side_value(bc, b, X0 if i == 0 else X1, real)
+        gx, ax = x_ghost(par, bc, b, i, j, nx, real)
+        out = edge_node(c, xm, xp, gx, ax, ym, yp, cx, cy)
     return out
 
 
 @ti.func
-def row_terms(rho: ti.template(), par: ti.template(), bc: ti.template(), b, i):
+def y_end_node(par: ti.template(), bc: ti.template(), b, e, c, xm, xp, yn, cx, cy, i, nx, ny,
+               real: ti.template()):
+    """Node j = 0 (e = 0) or ny-1 (e = 1) of row i after the substep, from its
+    value c, its x neighbours xm, xp and its y neighbour yn inside: where the
+    y side is Dirichlet at i it wins (corners included), then an x side
+    Dirichlet there, else the Robin ghost in y (and in x at i = 0, nx-1)."""
+    side = Y0 if e == 0 else Y1
+    j = 0 if e == 0 else ny - 1
+    out = ti.cast(0.0, real)
+    if is_dirichlet(bc, b, side, i):
+        out = side_value(bc, b, side, i, real)
+    elif x_fixed(bc, b, i, j, nx):
+        out = side_value(bc, b, X0 if i == 0 else X1, j, real)
+    else:
+        gx, ax = x_ghost(par, bc, b, i, j, nx, real)
+        gy, ay = robin_ghost(bc, b, side, i, par[b].hy, real)
+        lap_x = xm + xp + gx + ax * c - 2 * c
+        lap_y = 2 * yn + gy + ay * c - 2 * c
+        out = c + cx * lap_x + cy * lap_y
+    return out
+
+
+@ti.func
+def row_terms(rho: ti.template(), par: ti.template(), b, i):
     """What every node of row i shares in a substep: the coefficients
-    cx = k dt_s / hx^2, cy = k dt_s / hy^2, the x-neighbour rows (at a side
-    the missing one is the ghost: the inner neighbour again, plus x_ghost's
-    terms), and whether the row is a Dirichlet x side."""
+    cx = k dt_s / hx^2, cy = k dt_s / hy^2 and the x-neighbour rows (at a
+    side the missing one is the ghost: the inner neighbour again, plus
+    x_ghost's terms)."""
     real = rho.dtype
     nx = ti.static(rho.shape[2])
     k = par[b].k
@@ -127,8 +146,7 @@ def row_terms(rho: ti.template(), par: ti.template(), bc: ti.template(), b, i):
         im = 1
     if i == nx - 1:
         ip = nx - 2
-    gx, ax = x_ghost(par, bc, b, i, nx, real)
-    return cx, cy, im, ip, gx, ax, x_fixed_row(bc, b, i, nx)
+    return cx, cy, im, ip
 
 
 @ti.func
@@ -136,19 +154,22 @@ def diffuse_node(rho: ti.template(), par: ti.template(), bc: ti.template(), b, p
     """Node (i, j) of one substep, rho[b, 1-p] from rho[b, p]: what
     diffuse_row computes for it, one node per call (the GPU driver's stencil)."""
     real = rho.dtype
+    nx = ti.static(rho.shape[2])
     ny = ti.static(rho.shape[3])
-    cx, cy, im, ip, gx, ax, x_fixed = row_terms(rho, par, bc, b, i)
+    cx, cy, im, ip = row_terms(rho, par, b, i)
     c = rho[b, p, i, j]
     out = c
     if j == 0 or j == ny - 1:
         e = 0 if j == 0 else 1
         jn = 1 if j == 0 else ny - 2
-        out = y_end_node(par, bc, b, e, c, rho[b, p, im, j], rho[b, p, ip, j], rho[b, p, i, jn], gx, ax, cx, cy,
-                         x_fixed, i, real)
-    elif x_fixed:
-        out = side_value(bc, b, X0 if i == 0 else X1, real)
+        out = y_end_node(par, bc, b, e, c, rho[b, p, im, j], rho[b, p, ip, j], rho[b, p, i, jn], cx, cy, i, nx, ny,
+                         real)
+    elif i == 0 or i == nx - 1:
+        out = x_side_node(par, bc, b, i, j, nx, c, rho[b, p, im, j], rho[b, p, ip, j], rho[b, p, i, j - 1],
+                          rho[b, p, i, j + 1], cx, cy, real)
     else:
-        out = edge_node(c, rho[b, p, im, j], rho[b, p, ip, j], gx, ax, rho[b, p, i, j - 1], rho[b, p, i, j + 1],
+        zero = ti.cast(0.0, real)
+        out = edge_node(c, rho[b, p, im, j], rho[b, p, ip, j], zero, zero, rho[b, p, i, j - 1], rho[b, p, i, j + 1],
                         cx, cy)
     rho[b, 1 - p, i, j] = out
 
@@ -165,25 +186,27 @@ def diffuse_row(rho: ti.template(), par: ti.template(), bc: ti.template(), b, p,
     nx = ti.static(rho.shape[2])
     ny = ti.static(rho.shape[3])
     q = 1 - p
-    cx, cy, im, ip, gx, ax, x_fixed = row_terms(rho, par, bc, b, i)
+    cx, cy, im, ip = row_terms(rho, par, b, i)
     mass = ti.f64(0.0)
-    if x_fixed:
-        cval = side_value(bc, b, X0 if i == 0 else X1, real)
-        for j in range(1, ny - 1):
-            mass += ti.cast(rho[b, p, i, j], ti.f64)
-            rho[b, q, i, j] = cval
-    else:
+    if i == 0 or i == nx - 1:
         for j in range(1, ny - 1):
             c = rho[b, p, i, j]
             mass += ti.cast(c, ti.f64)
-            rho[b, q, i, j] = edge_node(c, rho[b, p, im, j], rho[b, p, ip, j], gx, ax,
+            rho[b, q, i, j] = x_side_node(par, bc, b, i, j, nx, c, rho[b, p, im, j], rho[b, p, ip, j],
+                                          rho[b, p, i, j - 1], rho[b, p, i, j + 1], cx, cy, real)
+    else:
+        zero = ti.cast(0.0, real)
+        for j in range(1, ny - 1):
+            c = rho[b, p, i, j]
+            mass += ti.cast(c, ti.f64)
+            rho[b, q, i, j] = edge_node(c, rho[b, p, im, j], rho[b, p, ip, j], zero, zero,
                                         rho[b, p, i, j - 1], rho[b, p, i, j + 1], cx, cy)
     for e in ti.static(range(2)):  # the two y-ends of the row
         j = 0 if e == 0 else ny - 1
         jn = 1 if e == 0 else ny - 2
         mass += 0.5 * ti.cast(rho[b, p, i, j], ti.f64)
         rho[b, q, i, j] = y_end_node(par, bc, b, e, rho[b, p, i, j], rho[b, p, im, j], rho[b, p, ip, j],
-                                     rho[b, p, i, jn], gx, ax, cx, cy, x_fixed, i, real)
+                                     rho[b, p, i, jn], cx, cy, i, nx, ny, real)
     if i == 0 or i == nx - 1:
         mass *= 0.5
     return mass
@@ -217,7 +240,7 @@ def node_inflow(par: ti.template(), bc: ti.template(), b, i, j, v, nx, ny, real:
             cd = ti.cast(ti.cast(kd / (h * h), real), ti.f64)  # cx or cy of row_terms
             if ii < 0 or ii >= nx or jj < 0 or jj >= ny:  # on a Robin side (a Dirichlet one fixes the node)
                 side = X0 if d == 0 else (X1 if d == 1 else (Y0 if d == 2 else Y1))
-                g, a = robin_ghost(bc, b, side, h, real)
+                g, a = robin_ghost(bc, b, side, j if d < 2 else i, h, real)
                 acc += cd * (ti.cast(g, ti.f64) + ti.cast(a, ti.f64) * v)
             else:
                 nfixed, c = fixed_value(par, bc, b, ii, jj, nx, ny)
@@ -225,16 +248,6 @@ def node_inflow(par: ti.template(), bc: ti.template(), b, i, j, v, nx, ny, real:
                     acc += cd * (ti.cast(ti.cast(c, real), ti.f64) - v)
         out = trapezoid_weight(i, j, nx, ny) * hx * hy * acc
     return out
-
-
-@ti.func
-def closed(bc: ti.template(), b):
-    """All four sides Robin with C1 = C2 = 0: no mass crosses the boundary."""
-    shut = True
-    for side in ti.static(range(4)):
-        if bc[b, side].dirichlet != 0.0 or bc[b, side].c1 != 0.0 or bc[b, side].c2 != 0.0:
-            shut = False
-    return shut
 
 
 @ti.func
@@ -248,7 +261,7 @@ def row_inflow(src: ti.template(), flat: ti.template(), b, p, row, par: ti.templ
     every term would be exactly 0)."""
     ny = ti.static(src.shape[3])
     acc = ti.f64(0.0)
-    if not closed(bc, b):
+    if par[b].walls_open != 0.0:  # boundary.closed, from the member's table
         every = i <= 1 or i >= nx - 2
         if ti.static(ny <= 4):
             every = True  # the 4 columns would repeat one

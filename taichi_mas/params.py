@@ -3,7 +3,8 @@
 A batch of B scenarios shares shapes (grid, sensors, robot count, substeps:
 simulation.BATCH_RULE); everything else lives in struct fields indexed by
 member and read by name in the kernels: ``st.par[b].k_p`` (reals),
-``st.ipar[b].mode`` (integers), per side ``st.bc[b, side].c1``, and per source and obstacle slot
+``st.ipar[b].mode`` (integers), per side and node along it ``st.bc[b, side, n].c1``
+(taichi_mas.boundary), and per source and obstacle slot
 ``st.src[b, k].t_on`` / ``st.src_flag[b, k].ends``, ``st.ob[b, o].radius`` /
 ``st.ob_flag[b, o].used``. A new value is data, so it never recompiles a
 kernel.
@@ -43,7 +44,7 @@ class Overflow(enum.IntFlag):
 
 
 MODES = {m.name.lower(): int(m) for m in Mode}
-SIDES = ("x0", "x1", "y0", "y1")  # the side axis of st.bc[b, side]
+SIDES = ("x0", "x1", "y0", "y1")  # the side axis of st.bc[b, side, n]
 X0, X1, Y0, Y1 = range(4)
 
 # --- the declarations: member names, each a scalar ------------------------------
@@ -58,6 +59,7 @@ REAL = (
     "rho_0", "eta",  # obstacle avoidance range and gain
     "noise_std",  # sensor noise standard deviation
     "safe_min", "safe_max",  # the safe band of a reading
+    "walls_open",  # 1.0 where some boundary node passes mass (not all Robin with C1 = C2 = 0), else 0.0
 )
 INT = (
     "mode",  # Mode
@@ -67,8 +69,9 @@ INT = (
 )
 SOURCE = ("a0", "decay", "t_on", "t_off", "speed")  # [mass/s], [1/s], [s], [s], [length/s]
 SOURCE_FLAG = ("exp_profile", "ends")  # profile "exp"; t_off is finite
-# per side (SIDES order): its constants, and its type as 1.0 (Dirichlet) or 0.0
-# (Robin), an f64 beside them so that one struct holds a side (docs/model.md §3)
+# per side (SIDES order) and node along it (j on an x side, i on a y side):
+# its constants, and its type as 1.0 (Dirichlet) or 0.0 (Robin), an f64
+# beside them so that one struct holds a node's condition (docs/model.md §3)
 BOUNDARY = ("c", "c1", "c2", "dirichlet")
 OBSTACLE = ("speed", "radius")  # [length/s], [length]
 OBSTACLE_FLAG = ("used",)  # this member has an obstacle in the slot
@@ -121,10 +124,13 @@ def member_tables(sc, real: Table, ints: Table, bc: Table, b: int) -> None:
     real[b, "dt_s"] = sc.time.dt / sc.substeps
     real[b, "hx"], real[b, "hy"] = sc.hx, sc.hy
     real[b, "lx"], real[b, "ly"] = sc.grid.Lx, sc.grid.Ly
+    from .boundary import closed, conditions
+
     for k, name in enumerate(SIDES):
-        side = getattr(sc.boundary, name)
-        bc[(b, k), "c"], bc[(b, k), "c1"], bc[(b, k), "c2"] = side.C, side.C1, side.C2
-        bc[(b, k), "dirichlet"] = 1.0 if side.type == "dirichlet" else 0.0
+        for n, (dirichlet, c, c1, c2) in enumerate(conditions(sc, name)):
+            bc[(b, k, n), "c"], bc[(b, k, n), "c1"], bc[(b, k, n), "c2"] = c, c1, c2
+            bc[(b, k, n), "dirichlet"] = 1.0 if dirichlet else 0.0
+    real[b, "walls_open"] = 0.0 if closed(sc) else 1.0
     r = sc.robots
     real[b, "k_p"], real[b, "k_v"], real[b, "a_max"] = r.k_p, r.k_v, r.a_max
     real[b, "k_c"] = sc.control.K_c

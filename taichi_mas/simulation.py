@@ -88,7 +88,7 @@ class State:
             "ob_nwp": ("i32", (B, one(sh.n_obstacles))),
             "ob": ("f64", (B, one(sh.n_obstacles), I.width(I.OBSTACLE))),
             "ob_flag": ("i32", (B, one(sh.n_obstacles), I.width(I.OBSTACLE_FLAG))),
-            "bc": ("f64", (B, len(I.SIDES), I.width(I.BOUNDARY))),
+            "bc": ("f64", (B, len(I.SIDES), max(sh.nx, sh.ny), I.width(I.BOUNDARY))),  # per node along a side
             "sensor_q": ("f64", (ns, 2)),
             "sensor_ij": ("i32", (ns, 2)),
             "sensor_t": ("f64", (ns, 2)),

@@ -90,7 +90,7 @@ def opaque_zero(bc: ti.template(), b):
     vectors instead of one vector and two lane-crossing shuffles (measured
     about 15 % faster in L1, one core).
     """
-    return ti.cast(ti.min(bc[b, 0].dirichlet, 0.0), ti.i32)
+    return ti.cast(ti.min(bc[b, 0, 0].dirichlet, 0.0), ti.i32)
 
 
 @ti.func
@@ -160,7 +160,7 @@ def interior_pair(src: ti.template(), ra, rb, rc, rd, dst: ti.template(), ob, oc
 
 @ti.func
 def y_ends(src: ti.template(), rm, rc, rp, dst: ti.template(), ro, par: ti.template(), bc: ti.template(), b,
-           cx, cy, gx, ax, x_fixed, i):
+           cx, cy, i, nx):
     """Nodes j = 0 and ny-1 of row i: :func:`diffusion.y_end_node` (the
     boundary rule shared with the small-grid path)."""
     real = dst.dtype
@@ -169,7 +169,7 @@ def y_ends(src: ti.template(), rm, rc, rp, dst: ti.template(), ro, par: ti.templ
         j = 0 if e == 0 else ny - 1
         jn = 1 if e == 0 else ny - 2
         dst[0, 0, ro, j] = diffusion.y_end_node(par, bc, b, e, src[0, 0, rc, j], src[0, 0, rm, j], src[0, 0, rp, j],
-                                                src[0, 0, rc, jn], gx, ax, cx, cy, x_fixed, i, real)
+                                                src[0, 0, rc, jn], cx, cy, i, nx, ny, real)
 
 
 @ti.func
@@ -181,7 +181,8 @@ def update_row(src: ti.template(), rm, rc, rp, dst: ti.template(), ro, par: ti.t
     i = 0 (nx-1) the caller passes row 1 (nx-2) for the missing neighbour,
     which the Robin ghost node reuses. Same arithmetic as
     :func:`diffusion.diffuse_row`; interior rows have no ghost terms and take
-    the vectorised loop.
+    the vectorised loop, the x sides read their condition node by node
+    (diffusion.x_side_node).
     """
     real = dst.dtype
     ny = ti.static(dst.shape[3])
@@ -190,24 +191,19 @@ def update_row(src: ti.template(), rm, rc, rp, dst: ti.template(), ro, par: ti.t
     rp = _clamp(rp, 0, n_rows(src) - 1)
     ro = _clamp(ro, 0, n_rows(dst) - 1)
     cx, cy = coefficients(par, b, real)
-    gx, ax = diffusion.x_ghost(par, bc, b, i, nx, real)
-    x_fixed = diffusion.x_fixed_row(bc, b, i, nx)
-    if x_fixed:
-        cval = diffusion.side_value(bc, b, diffusion.X0 if i == 0 else diffusion.X1, real)
+    if i == 0 or i == nx - 1:
         for j in range(1, ny - 1):
-            dst[0, 0, ro, j] = cval
-    elif i == 0 or i == nx - 1:
-        for j in range(1, ny - 1):
-            dst[0, 0, ro, j] = diffusion.edge_node(src[0, 0, rc, j], src[0, 0, rm, j], src[0, 0, rp, j], gx, ax,
-                                                   src[0, 0, rc, j - 1], src[0, 0, rc, j + 1], cx, cy)
+            dst[0, 0, ro, j] = diffusion.x_side_node(par, bc, b, i, j, nx, src[0, 0, rc, j], src[0, 0, rm, j],
+                                                     src[0, 0, rp, j], src[0, 0, rc, j - 1], src[0, 0, rc, j + 1],
+                                                     cx, cy, real)
     else:
         interior(src, rm, rc, rp, dst, ro, cx, cy, opaque_zero(bc, b))
-    y_ends(src, rm, rc, rp, dst, ro, par, bc, b, cx, cy, gx, ax, x_fixed, i)
+    y_ends(src, rm, rc, rp, dst, ro, par, bc, b, cx, cy, i, nx)
 
 
 @ti.func
 def update_pair(src: ti.template(), ra, rb, rc, rd, dst: ti.template(), ob, oc, par: ti.template(),
-                bc: ti.template(), b):
+                bc: ti.template(), b, i, nx):
     """Two interior rows i, i+1 (1 <= i, i+1 <= nx-2): dst rows ob, oc from
     src rows ra..rd (i-1 .. i+2); what update_row does for each."""
     real = dst.dtype
@@ -219,9 +215,8 @@ def update_pair(src: ti.template(), ra, rb, rc, rd, dst: ti.template(), ob, oc, 
     oc = _clamp(oc, 0, n_rows(dst) - 1)
     cx, cy = coefficients(par, b, real)
     interior_pair(src, ra, rb, rc, rd, dst, ob, oc, cx, cy, opaque_zero(bc, b))
-    zero = ti.cast(0.0, real)
-    y_ends(src, ra, rb, rc, dst, ob, par, bc, b, cx, cy, zero, zero, False, 1)  # interior rows: i only
-    y_ends(src, rb, rc, rd, dst, oc, par, bc, b, cx, cy, zero, zero, False, 1)  # matters on an x side
+    y_ends(src, ra, rb, rc, dst, ob, par, bc, b, cx, cy, i, nx)
+    y_ends(src, rb, rc, rd, dst, oc, par, bc, b, cx, cy, i + 1, nx)
 
 
 @ti.func
@@ -267,7 +262,7 @@ def substep(st: ti.template(), p: ti.i32, t: ti.f64):
         if is_inner_pair(i, nx):
             update_pair(st.rho, flat_row(nx, b, p, i - 1), flat_row(nx, b, p, i), flat_row(nx, b, p, i + 1),
                         flat_row(nx, b, p, i + 2), st.rho, flat_row(nx, b, 1 - p, i), flat_row(nx, b, 1 - p, i + 1),
-                        st.par, st.bc, b)
+                        st.par, st.bc, b, i, nx)
         else:
             for r in range(i, ti.min(i + 2, nx)):
                 rm, rp = neighbours(r, nx)
@@ -421,13 +416,13 @@ def sweep_strip(st: ti.template(), bl: ti.template(), t, src, dst, k, in_place):
                 rd = ring_row(t, s - 1, i + 2)
                 if s == k:
                     ob = flat_row(nx, b, dst, i)
-                    update_pair(bl.ring, ra, rb, rc, rd, st.rho, ob, ob + 1, st.par, st.bc, b)
+                    update_pair(bl.ring, ra, rb, rc, rd, st.rho, ob, ob + 1, st.par, st.bc, b, i, nx)
                     add_splats(bl, st.rho, ob, b, i, s - 1)
                     add_splats(bl, st.rho, ob + 1, b, i + 1, s - 1)
                 else:
                     ob = ring_row(t, s, i)
                     oc = ring_row(t, s, i + 1)
-                    update_pair(bl.ring, ra, rb, rc, rd, bl.ring, ob, oc, st.par, st.bc, b)
+                    update_pair(bl.ring, ra, rb, rc, rd, bl.ring, ob, oc, st.par, st.bc, b, i, nx)
                     add_splats(bl, bl.ring, ob, b, i, s - 1)
                     add_splats(bl, bl.ring, oc, b, i + 1, s - 1)
             else:

@@ -37,6 +37,8 @@ MEMBERS = {
     "noise seed": ["sensors.noise_std=0.002", "sensors.noise_seed=8"],
     "boundary": ["boundary.x0.C1=0.01", "boundary.y1.C2=-0.5", "boundary.x1.type=dirichlet",
                  "boundary.x1.C=0.003"],
+    "segments": ["boundary.x1.segments=[{range = [0.2, 0.5], type = 'dirichlet', C = 0.0}]",
+                 "boundary.y0.segments=[{range = [0.0, 0.3], type = 'robin', C1 = 0.02, C2 = -0.2}]"],
     "uniform": ["control.mode=uniform"],
     "uncontrolled": ["control.mode=uncontrolled"],
     "gains and t_react": ["robots.t_react=0.3", "robots.k_p=5.0", "robots.k_v=2.0"],

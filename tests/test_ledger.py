@@ -29,6 +29,8 @@ CASES = {
     "robin walls": ["boundary.x0.C1=0.01", "boundary.y1.C2=-0.5", "boundary.x1.C1=-0.004", "boundary.x1.C2=-0.3"],
     "dirichlet sides": ["boundary.x1.type=dirichlet", "boundary.x1.C=0.003", "boundary.y0.type=dirichlet",
                         "boundary.y0.C=0.0"],
+    "segments": ["boundary.x1.segments=[{range = [0.2, 0.5], type = 'dirichlet', C = 0.0}]",
+                 "boundary.y1.segments=[{range = [0.1, 0.6], type = 'robin', C1 = 0.01, C2 = -0.5}]"],
     "moving source": ["sources.0.waypoints=[[0.05, 0.1], [0.9, 0.1]]", "sources.0.speed=0.6",
                       "boundary.y0.type=dirichlet", "boundary.y0.C=0.0"],
 }
@@ -66,7 +68,7 @@ def test_the_ledger_closes_f64(case, driver):
         assert np.max(np.abs(rows[:, engine.C_BOUNDARY_OUT])) > 1e-5 * scale(rows)  # the walls take part
 
 
-@pytest.mark.parametrize("case", ["paper, cvt", "robin walls", "dirichlet sides"])
+@pytest.mark.parametrize("case", ["paper, cvt", "robin walls", "dirichlet sides", "segments"])
 def test_the_ledger_closes_f32(case, f32):
     sc = config.load(PAPER, CASES[case] + T)
     for driver in ("fused", "parallel", "gpu"):

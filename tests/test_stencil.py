@@ -68,18 +68,27 @@ def member(tmp_path, seed, boundary, sources):
 
 def batch(tmp_path):
     """Two members: Dirichlet on some sides and Robin with non-zero C1, C2 on
-    the others (different sides in each), a decaying, a moving, a switched
-    (t_on inside a control step) and a boundary source."""
+    the others (different sides in each), segments of both types on the
+    Robin sides (at corners too), a decaying, a moving, a switched (t_on
+    inside a control step) and a boundary source."""
     a = member(tmp_path, 1,
-               {"x0": {"type": "dirichlet", "C": 0.25}, "x1": {"type": "robin", "C1": 0.3, "C2": -0.4},
-                "y0": {"type": "robin", "C1": -0.2, "C2": 0.1}, "y1": {"type": "dirichlet", "C": -0.5}},
+               {"x0": {"type": "dirichlet", "C": 0.25},
+                "x1": {"type": "robin", "C1": 0.3, "C2": -0.4,
+                       "segments": [{"range": [0.2, 0.35], "type": "dirichlet", "C": 0.625}]},
+                "y0": {"type": "robin", "C1": -0.2, "C2": 0.1,
+                       "segments": [{"range": [0.5, 1.0], "type": "robin", "C1": 0.4, "C2": -0.1}]},
+                "y1": {"type": "dirichlet", "C": -0.5}},
                [{"strength": 0.01, "position": [0.41, 0.52]},
                 {"strength": 0.02, "profile": "exp", "decay": 2.0, "position": [0.999, 0.5]},
                 {"strength": 0.05, "position": [0.2, 0.2], "waypoints": [[0.8, 0.9]], "speed": 3.0},
                 {"strength": 0.03, "t_on": 0.0051, "position": [0.0, 0.37]}])
     b = member(tmp_path, 2,
-               {"x0": {"type": "robin", "C1": 0.5, "C2": 0.2}, "x1": {"type": "dirichlet", "C": 0.1},
-                "y0": {"type": "dirichlet", "C": 0.3}, "y1": {"type": "robin", "C1": -0.1, "C2": -0.3}},
+               {"x0": {"type": "robin", "C1": 0.5, "C2": 0.2,
+                       "segments": [{"range": [0.0, 0.3], "type": "dirichlet", "C": -0.1875}]},
+                "x1": {"type": "dirichlet", "C": 0.1},
+                "y0": {"type": "dirichlet", "C": 0.3},
+                "y1": {"type": "robin", "C1": -0.1, "C2": -0.3,
+                       "segments": [{"range": [0.0, 0.25], "type": "dirichlet", "C": 0.0625}]}},
                [{"strength": 0.02, "position": [1.0, 1.0]},
                 {"strength": 0.04, "profile": "exp", "decay": 5.0, "position": [0.5, 0.5],
                  "waypoints": [[0.1, 0.5]], "speed": 2.0},
@@ -112,9 +121,11 @@ def check_simulation(tmp_path, monkeypatch, precision):
         for b in range(2):
             err = np.max(np.abs(got[b] - ref[b]))
             assert err <= bound(n_sub, ref[b], precision), (name, b, err)
-    # the Dirichlet sides hold their value exactly (the y side at the corners)
-    a = got[0]
-    assert np.all(a[0, :-1] == 0.25) and np.all(a[:, -1] == -0.5)
+    # the Dirichlet sides and segments hold their value exactly (the y side at the corners)
+    a, b = got
+    c = np.float32 if precision == "f32" else np.float64  # C in the field's precision
+    assert np.all(a[0, :-1] == 0.25) and np.all(a[:, -1] == -0.5) and np.all(a[-1, 9:16] == 0.625)
+    assert np.all(b[0, 1:14] == -0.1875) and np.all(b[:, 0] == c(0.3)) and np.all(b[:17, -1] == 0.0625)
 
 
 def test_simulation_fast_and_fused_equal_plain_f64(tmp_path, monkeypatch):

@@ -33,7 +33,7 @@ CASES = {
     "bound_gabriel": ("f64", ["voronoi.model=gabriel", "robots.layout=random", "robots.count=230", "robots.seed=3",
                               "time.T=1.0"]),
 }
-BATCH = [[], ["control.K_c=0.2"], ["sensors.noise_std=0.005", "sensors.noise_seed=4"], ["control.mode=uniform"]]
+BATCH = [[], ["control.K_c=0.2", "boundary.x1.segments=[{range = [0.2, 0.5], type = 'dirichlet', C = 0.0}]"], ["sensors.noise_std=0.005", "sensors.noise_seed=4"], ["control.mode=uniform"]]
 
 
 def main(arch: str, out: str) -> int:

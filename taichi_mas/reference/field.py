@@ -23,16 +23,35 @@ def trapezoid_mass(rho: np.ndarray, hx: float, hy: float) -> float:
     return float((trapezoid_weights(*rho.shape) * rho).sum() * hx * hy)
 
 
+def side_conditions(sc, side: str) -> dict[str, np.ndarray]:
+    """type ("dirichlet" or "robin"), C, C1, C2 of every node along a side
+    (§3): the side's own, then each segment over the nodes whose coordinate
+    along the side (y on x0/x1, x on y0/y1) lies in its closed range, to
+    1e-9 of a spacing."""
+    s = getattr(sc.boundary, side)
+    n, h = (sc.grid.ny, sc.hy) if side in ("x0", "x1") else (sc.grid.nx, sc.hx)
+    at = np.arange(n) * h
+    out = {"dirichlet": np.full(n, s.type == "dirichlet"), "C": np.full(n, s.C), "C1": np.full(n, s.C1),
+           "C2": np.full(n, s.C2)}
+    for seg in s.segments:
+        held = (at >= seg.range[0] - 1e-9 * h) & (at <= seg.range[1] + 1e-9 * h)
+        out["dirichlet"][held] = seg.type == "dirichlet"
+        for key in ("C", "C1", "C2"):
+            out[key][held] = getattr(seg, key)
+    return out
+
+
 def dirichlet_nodes(sc) -> tuple[np.ndarray, np.ndarray]:
     """(fixed, value) of every node: x sides first, then the y sides, which
-    win at a corner where two Dirichlet sides meet (§3)."""
+    win at a corner where both are Dirichlet (§3)."""
     nx, ny = sc.grid.nx, sc.grid.ny
     fixed = np.zeros((nx, ny), dtype=bool)
     val = np.zeros((nx, ny))
     for side, sl in (("x0", np.s_[0, :]), ("x1", np.s_[-1, :]), ("y0", np.s_[:, 0]), ("y1", np.s_[:, -1])):
-        s = getattr(sc.boundary, side)
-        if s.type == "dirichlet":
-            fixed[sl], val[sl] = True, s.C
+        c = side_conditions(sc, side)
+        d = c["dirichlet"]
+        fixed[sl] = fixed[sl] | d
+        val[sl] = np.where(d, c["C"], val[sl])
     return fixed, val
 
 
@@ -86,13 +105,13 @@ def step_field(rho, sc, sources_at=None, t=0.0, geom=None) -> np.ndarray:
     nx, ny = rho.shape
     hx, hy, k = sc.hx, sc.hy, sc.diffusion.k
     dt_s = sc.time.dt / sc.substeps
-    b = sc.boundary
+    c = {side: side_conditions(sc, side) for side in ("x0", "x1", "y0", "y1")}
     g = np.zeros((nx + 2, ny + 2))
     g[1:-1, 1:-1] = rho
-    g[0, 1:-1] = rho[1, :] + 2 * hx * (b.x0.C1 + b.x0.C2 * rho[0, :])
-    g[-1, 1:-1] = rho[-2, :] + 2 * hx * (b.x1.C1 + b.x1.C2 * rho[-1, :])
-    g[1:-1, 0] = rho[:, 1] + 2 * hy * (b.y0.C1 + b.y0.C2 * rho[:, 0])
-    g[1:-1, -1] = rho[:, -2] + 2 * hy * (b.y1.C1 + b.y1.C2 * rho[:, -1])
+    g[0, 1:-1] = rho[1, :] + 2 * hx * (c["x0"]["C1"] + c["x0"]["C2"] * rho[0, :])
+    g[-1, 1:-1] = rho[-2, :] + 2 * hx * (c["x1"]["C1"] + c["x1"]["C2"] * rho[-1, :])
+    g[1:-1, 0] = rho[:, 1] + 2 * hy * (c["y0"]["C1"] + c["y0"]["C2"] * rho[:, 0])
+    g[1:-1, -1] = rho[:, -2] + 2 * hy * (c["y1"]["C1"] + c["y1"]["C2"] * rho[:, -1])
     lap = ((g[2:, 1:-1] - 2 * rho + g[:-2, 1:-1]) / hx ** 2
            + (g[1:-1, 2:] - 2 * rho + g[1:-1, :-2]) / hy ** 2)
     new = rho + dt_s * k * lap

@@ -164,6 +164,9 @@ INK = {
     "source": (0, 0, 0),
     "white": (255, 255, 255),
     "frame": (90, 90, 90),
+    # boundary segments along the top view's edge: hues the field's blue-white-red table has not
+    "dirichlet": (0, 130, 70),
+    "robin": (200, 0, 170),
 }
 
 

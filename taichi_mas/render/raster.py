@@ -46,8 +46,8 @@ from ..fields import fill_rows, rows_from_numpy, rows_to_numpy
 from ..runtime import llvm_backend
 from .layout import Layout, grid_step, z_ticks
 from .map2d import composite, ink_discs, ink_segments, normalise_view, shade_map
-from .shading import (AMBIENT, DIFFUSE, L_HALO, L_OBSTACLE, L_PATH, L_RING, L_ROBOT, L_SENSOR, L_SOURCE, L_TRAIL,
-                      MESH_MAX, N_PAR, N_ZT, P_AMB, P_CBX0, P_CBX1, P_CBY0, P_CBY1, P_CX, P_CY, P_DIF, P_DMAX, P_DMIN,
+from .shading import (AMBIENT, DIFFUSE, L_EDGE, L_HALO, L_OBSTACLE, L_PATH, L_RING, L_ROBOT, L_SENSOR, L_SOURCE,
+                      L_TRAIL,                       MESH_MAX, N_PAR, N_ZT, P_AMB, P_CBX0, P_CBX1, P_CBY0, P_CBY1, P_CX, P_CY, P_DIF, P_DMAX, P_DMIN,
                       P_FX, P_FZ, P_GRID, P_LINC, P_LOGK, P_LX, P_LX3, P_LY, P_LZ3, P_MESHLINES, P_MS, P_MX0, P_MY0,
                       P_NZT, P_O3X, P_O3Y, P_RX, P_RZ, P_S3, P_UX, P_UZ, P_VMAX, P_VOR_HW, P_WALLX, P_WALLY, P_ZH,
                       P_ZT, ZMAX_SHIFT)
@@ -68,9 +68,12 @@ class Scene:
     influence: float  # rho_0: drawn at obstacle radius + rho_0
     obstacle_paths: list = field(default_factory=list)  # (k, 2) waypoints per obstacle
     title: str = ""
+    boundary_lines: list = field(default_factory=list)  # (x0, y0, x1, y1, type) per boundary segment
+
 
     @classmethod
     def from_scenario(cls, sc, norm: cm.Norm, sensors=None):
+        from ..boundary import segment_lines
         from ..layouts import sensor_positions
 
         return cls(Lx=sc.grid.Lx, Ly=sc.grid.Ly, norm=norm,
@@ -78,7 +81,7 @@ class Scene:
                    obstacle_radius=np.array([o.radius for o in sc.obstacles], dtype=np.float64),
                    influence=sc.avoidance.rho_0,
                    obstacle_paths=[np.asarray(o.waypoints, dtype=np.float64).reshape(-1, 2) for o in sc.obstacles],
-                   title=sc.name)
+                   title=sc.name, boundary_lines=segment_lines(sc))
 
 
 @dataclass
@@ -295,6 +298,8 @@ class Renderer:
         ui = lay.ui
         s = lay.map_rect[2]
         discs, segs = [], []
+        for x0, y0, x1, y1, kind in scene.boundary_lines:  # a coloured edge over the nodes a segment holds
+            segs.append(np.array([[x0, y0, x1, y1, 4.5 * ui, self._colour(cm.INK[kind]), L_EDGE, 0]]))
         q = scene.sensors
         # sensors only where they stay apart on screen
         if len(q) and s * math.sqrt(scene.Lx * scene.Ly / len(q)) >= 4.0:

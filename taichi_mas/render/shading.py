@@ -26,7 +26,7 @@ BG = (1.0, 1.0, 1.0)
 FLOOR_GREY, WALL_GREY, GRID_GREY, EDGE_GREY = 0.93, 0.965, 0.80, 0.55
 
 # overlay layers (higher is drawn on top)
-L_PATH, L_SENSOR, L_HALO, L_TRAIL, L_RING, L_OBSTACLE, L_SOURCE, L_ROBOT = 1, 2, 3, 4, 5, 6, 7, 8
+L_EDGE, L_PATH, L_SENSOR, L_HALO, L_TRAIL, L_RING, L_OBSTACLE, L_SOURCE, L_ROBOT = 1, 2, 3, 4, 5, 6, 7, 8, 9
 
 
 # --- small functions shared by the kernels -------------------------------------

@@ -93,8 +93,25 @@ def label_layer(lay, scene, ticks, grid: float) -> np.ndarray:
         d.line([(cx1 + 1, y), (cx1 + 4 * ui, y)], fill=MUTED + (255,), width=1)
         d.text((cx1 + 6 * ui, y), fmt(v), fill=MUTED + (255,), font=small, anchor="lm")
     d.text((0.5 * (cx0 + cx1), cy0 - 4 * ui), "\u03c1", fill=TEXT + (255,), font=big, anchor="mb")
+    _segment_key(d, scene, x_end, my0 - 3 * ui, small, ui)
     _label_3d(d, lay, scene, ticks, grid, small, big)
     return np.asarray(im)
+
+
+def _segment_key(d: ImageDraw.ImageDraw, scene, x, y, f, ui) -> None:
+    """Above the top view's right end, the key of the coloured edges: one
+    entry per boundary segment type the run has (none without segments)."""
+    from .colormap import INK
+
+    x = float(x)
+    for kind in ("robin", "dirichlet"):
+        if any(line[4] == kind for line in scene.boundary_lines):
+            label = f"{kind.capitalize()} segment"
+            d.text((x, y), label, fill=INK[kind] + (255,), font=f, anchor="rb")
+            x -= d.textlength(label, font=f) + 6 * ui
+            d.line([(x - 14 * ui, y - 4 * ui), (x - 2 * ui, y - 4 * ui)], fill=INK[kind] + (255,),
+                   width=max(1, round(4.5 * ui)))
+            x -= 22 * ui
 
 
 def _ticks(L: float, step: float) -> list[float]:

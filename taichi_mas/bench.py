@@ -71,6 +71,39 @@ def measure_paper(repeats: int = 7) -> dict:
             "numpy_reference_s": numpy_s, "speedup_vs_numpy": numpy_s / best}
 
 
+def measure_controller(quick: bool) -> list[dict]:
+    """The cost of a Python controller (docs/model.md §14): the paper run and
+    a batch of paper members (their noise seeds differ), with the built-in
+    law on the fused and the parallel driver and with the same law written
+    in Python (taichi_mas.laws.CVT, on the parallel driver, which a
+    controller needs); best of two runs each after a compiling one."""
+    from . import config
+    from .simulation import Simulation
+
+    out = []
+    for B in ((1, 16) if quick else (1, 256)):
+        keys = ["render.enabled=false", "sensors.noise_std=0.001"] + ([] if B == 1 else ["time.T=1.0"])
+        times = {}
+        for label, extra, driver in (("builtin_fused", [], "fused"), ("builtin_parallel", [], "parallel"),
+                                     ("python_cvt", ["control.controller=taichi_mas.laws:CVT"], None)):
+            scs = [config.load(config_path("paper_icma05.toml"), keys + extra + [f"sensors.noise_seed={b}"])
+                   for b in range(B)]
+            sim = Simulation(scs, engine_name=driver)
+            sim.run()
+            best = float("inf")
+            for _ in range(2):
+                sim.reset()
+                t0 = time.perf_counter()
+                sim.run()
+                best = min(best, time.perf_counter() - t0)
+            times[label] = best
+            steps = scs[0].n_steps
+            del sim
+        out.append({"row": "controller", "B": B, "steps": steps, **{f"{k}_s": v for k, v in times.items()},
+                    "python_over_parallel": times["python_cvt"] / times["builtin_parallel"]})
+    return out
+
+
 def measure_startup(arch: str | None = None) -> dict:
     """Wall time of `taichi-mas run` on the paper config, with an empty and a warm offline cache."""
     exe = [sys.executable, "-m", "taichi_mas.cli", "run", str(config_path("paper_icma05.toml")),
@@ -258,6 +291,9 @@ def run(quick: bool, arch: str | None, log=print) -> list[dict]:
     _init("f64", arch)
     for r in batch_bench.measure_batch((1, 16) if quick else (1, 16, 256, 4096), arch=arch):
         add({"row": "batch", **r})
+    _init("f64", arch)
+    for r in measure_controller(quick):
+        add(r)
     add(measure_fast_math(arch, quick))
     for r in measure_backends(arch, quick):
         add(r)
@@ -332,6 +368,10 @@ def line(r: dict) -> str:
             parts.append(f"{shape}: " + ", ".join(f"{kn} {v:.2g}" for kn, v in worst.items()))
         return "parallel iterations per item touched, the least loop of each GPU-driver kernel (>= 1/64 wanted): " \
             + "; ".join(parts)
+    if k == "controller":
+        return (f"controller, B={r['B']} x {r['steps']} steps of the paper: built-in law {r['builtin_fused_s']:.3f} s "
+                f"(fused), {r['builtin_parallel_s']:.3f} s (parallel); the same law in Python (laws.CVT, parallel) "
+                f"{r['python_cvt_s']:.3f} s = {r['python_over_parallel']:.2f}x the parallel driver's")
     if k == "batch":
         return (f"batch B={r['B']}: {r['batch_steps_per_s']:.3g} scenario-steps/s vs one by one "
                 f"{r['one_by_one_steps_per_s']:.3g} -> {r['speedup']:.1f}x")

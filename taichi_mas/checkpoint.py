@@ -122,6 +122,7 @@ def save(path: Path, sim, trackers, extra: dict) -> float:
     payload = {
         "n": sim.n, "parity": sim.parity, "rows": [r.copy() for r in sim.rows],
         "wall_time_s": sim.wall_time_s, "fields": arrays,
+        "controller": sim.driver.hook.state() if getattr(sim.driver, "hook", None) else None,
         "trackers": {type(tr).__name__: tr.checkpoint_state() for tr in trackers
                      if hasattr(tr, "checkpoint_state")},
         **extra,
@@ -205,6 +206,8 @@ def restore(sim, trackers, payload: dict) -> None:
     sim.n, sim.parity = payload["n"], payload["parity"]
     sim.rows = list(payload["rows"])
     sim.wall_time_s = payload["wall_time_s"]
+    if payload.get("controller") is not None:
+        sim.driver.hook.restore(payload["controller"], sim.st)
     states = payload["trackers"]
     for tr in trackers:
         if hasattr(tr, "restore_state") and type(tr).__name__ in states:

@@ -135,6 +135,8 @@ class Control:
     mode: str = "cvt"  # "cvt" | "uniform" (robots stay) | "uncontrolled" (no release) (docs/model.md §10)
     K_c: float = 0.0  # release gain [mass/s per unit concentration] (docs/model.md §7)
     period: float = 0.1  # CVT recomputation period [s]
+    controller: str = ""  # a law of your own: "module.path:Class" or "path/to/file.py:Class" (docs/model.md §14)
+    params: dict = field(default_factory=dict)  # keyword arguments of that class
 
 
 @dataclass(frozen=True)
@@ -376,6 +378,8 @@ def schema_type(key: str, source: str = "--set"):
         if p not in names:
             raise ConfigError(_unknown(source, ".".join(parts[:i + 1]), p, names))
         typ = hints[p]
+        if typ is dict and i < len(parts) - 1:
+            return typing.Any  # control.params.gain: a free-form table's entry, any TOML value
         inner = _tuple_of_dataclass(typ)
         cls = inner if inner else typ
     return typ
@@ -423,6 +427,8 @@ def _build(cls, data, prefix: str, source: str):
 
 
 def _coerce(typ, val, key: str, source: str):
+    if typ is typing.Any:
+        return val
     if is_dataclass(typ):
         return _build(typ, val, key + ".", source)
     if typ is dict:
@@ -687,6 +693,16 @@ def validate(sc: Scenario) -> None:
     _count(s, ("control.period", "time.dt"), c.period, sc.time.dt, "steps", "use a shorter control.period")
     if abs(sc.period_steps * sc.time.dt - c.period) > 1e-9 or sc.period_steps < 1:
         raise ConfigError(f"{s}: control.period = {c.period} must be a whole multiple of time.dt = {sc.time.dt}", key=("control.period", "time.dt"))
+    if c.controller:
+        if c.mode != "cvt":
+            raise ConfigError(f"{s}: control.controller replaces the CVT law (targets and release rates); "
+                              f"control.mode = {c.mode!r} would drop it: leave control.mode = 'cvt'",
+                              key=("control.controller", "control.mode"))
+        from .controllers import load_class
+
+        load_class(sc)
+    elif c.params:
+        raise ConfigError(f"{s}: control.params is for control.controller, which is not set", key="control.params")
     v = sc.voronoi
     _choice(s, "voronoi.model", v.model, CHOICES["voronoi.model"])
     n = sc.n_robots

@@ -353,8 +353,9 @@ def record_parallel(st: ti.template(), n: ti.i32, p: ti.i32, row: ti.i32):
         st.flux_row[b, i] = 0.0  # the substeps of step n add theirs (close_step_parallel)
     for b in range(st.B):
         release_on = is_active(st, b, n) and st.ipar[b].mode != I.Mode.UNCONTROLLED
-        for r in range(st.n_robots):
-            cells.release_rate(st, b, r, release_on)
+        if st.ipar[b].own_release == 0:  # else a controller wrote them (controllers.Hook)
+            for r in range(st.n_robots):
+                cells.release_rate(st, b, r, release_on)
         s_sum = ti.f64(0.0)
         n_safe = ti.f64(0.0)
         n_over = ti.f64(0.0)
@@ -371,6 +372,13 @@ def record_parallel(st: ti.template(), n: ti.i32, p: ti.i32, row: ti.i32):
             m += st.row_acc[b, i]
         write_row(st, b, row, n, m * st.par[b].hx * st.par[b].hy, s_sum, n_safe, n_below)
         ledger_step(st, b, n)
+
+
+@ti.kernel
+def set_own_release(st: ti.template(), on: ti.i32):
+    """ipar.own_release of every member: the release rates come from a controller (1) or the law (0)."""
+    for b in range(st.B):
+        st.ipar[b].own_release = on
 
 
 @ti.kernel

@@ -66,6 +66,7 @@ INT = (
     "react_step",  # first control step the robots act in
     "period_steps",  # control steps between cell updates
     "noise_seed",
+    "own_release",  # 1: the release rates come from a controller of the user's (controllers.Hook), not the law
 )
 SOURCE = ("a0", "decay", "t_on", "t_off", "speed")  # [mass/s], [1/s], [s], [s], [length/s]
 SOURCE_FLAG = ("exp_profile", "ends")  # profile "exp"; t_off is finite

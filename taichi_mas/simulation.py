@@ -177,6 +177,8 @@ BATCH_RULE = {
     "run.engine": lambda s: s.run.engine,
     "run.chunk_steps": lambda s: s.run.chunk_steps,
     "run.fuse_substeps": lambda s: s.run.fuse_substeps,
+    "control.controller and control.params (one controller sees the whole batch)":
+        lambda s: (s.control.controller, sorted(s.control.params.items())),
 }
 
 
@@ -242,6 +244,13 @@ def engine_for(sc: Scenario, name: str | None = None) -> str:
     launch-bound), else the parallel one."""
     name = name or sc.run.engine
     gpu_arch = on_gpu()
+    if sc.control.controller and name in ("auto", "fused"):
+        if name == "fused":
+            raise ConfigError(f"{sc.source_file or sc.name}: run.engine = 'fused' runs whole steps in one kernel "
+                              "and cannot stop mid-step for control.controller; use run.engine = 'auto' "
+                              "(the parallel driver on a CPU, the GPU driver on a GPU)",
+                              key=("run.engine", "control.controller"))
+        name = "gpu" if gpu_arch else "parallel"
     if name == "auto":
         name = "gpu" if gpu_arch else ("fused" if sc.grid.nx * sc.grid.ny <= 128 * 128 else "parallel")
     elif gpu_arch and not drivers.DRIVERS[name].runs_on_gpu:
@@ -354,6 +363,8 @@ class Simulation:
             engine.fill_initial(st, b, kind, ini.amplitude, ini.center[0], ini.center[1], ini.sigma,
                                 load_initial_file(sc) if ini.type == "file" else none)
         engine.init_cells(st)
+        if getattr(self.driver, "hook", None) is not None:
+            self.driver.hook.restart()
         self.n = 0
         self.parity = 0
         self.rows: list[np.ndarray] = []  # chunks of (B, rows, columns)

@@ -135,7 +135,9 @@ def _sensor_pairs(st: ti.template(), gf: ti.template(), b, s, n):
                 gf.cells.key[b, 0, s * st.max_overlap + a] = key
                 gf.cells.val[b, 0, s * st.max_overlap + a] = s
         else:
-            gf.cells.key[b, 0, s] = cells.label_exact(st, b, s)
+            r = cells.label_exact(st, b, s)
+            st.label[b, s] = r  # what a controller's observation reads (controllers.Observation.labels)
+            gf.cells.key[b, 0, s] = r
             gf.cells.val[b, 0, s] = s
 
 
@@ -382,7 +384,8 @@ def record(st: ti.template(), gf: ti.template(), n: ti.i32, p: ti.i32, row: ti.i
     prims.fold(st.mass_fan, st.nx * st.ny, False, 2)
     for b, r in ti.ndrange(st.B, st.n_robots):
         on = engine.is_active(st, b, n) and st.ipar[b].mode != I.Mode.UNCONTROLLED
-        cells.release_rate(st, b, r, on)
+        if st.ipar[b].own_release == 0:  # else a controller wrote them (controllers.Hook)
+            cells.release_rate(st, b, r, on)
     for b in range(st.B):
         if engine.control_due(st, b, n):
             st.overlap[b] = st.block_acc[b, 0, 2] / ti.max(st.n_sensors, 1)

@@ -3,7 +3,9 @@ parallel over (member, row), (member, sensor) or (member, robot). Large grids
 use it. The order of a step (docs/model.md §11):
 
 1. read the sensors (:func:`engine.read_parallel`);
-2. when due, the cells and centroids (:func:`binning.update_cells`);
+2. when due, the cells and centroids (:func:`binning.update_cells`); with
+   control.controller, the controller's targets and release rates
+   (:class:`controllers.Hook`, Python, once for the whole batch);
 3. the release rates and the row of step n (:func:`engine.record_parallel`);
 4. the field's substeps with sources and actuators (:func:`stencil.advance_field`);
 5. the step's terms into the ledger (:func:`engine.close_step_parallel`);
@@ -25,6 +27,11 @@ class ParallelDriver:
     def __init__(self, sim):
         self.sim = sim
         self.fuse_substeps = sim.scenarios[0].run.fuse_substeps  # shared by the batch (BATCH_RULE)
+        self.hook = None
+        if sim.scenarios[0].control.controller:
+            from ..controllers import Hook
+
+            self.hook = Hook(sim)
 
     def warm_up(self, parity: int) -> None:
         """Step -1 is before any reaction step, so no robot moves or releases
@@ -46,6 +53,8 @@ class ParallelDriver:
             p = (parity + k * s) % 2
             self.read(st, n, p)
             self.update_cells(st, n)
+            if self.hook is not None:
+                self.hook.control(st, n)
             self.record(st, n, p, k)
             if k == n_steps:
                 break

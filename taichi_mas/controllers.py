@@ -1,0 +1,286 @@
+"""Control laws of the user's own (docs/model.md §14).
+
+``control.controller = "module.path:Class"`` or ``"path/to/file.py:Class"``
+(a path relative to the config's folder) names a class; it is built once per
+batch with the keys of ``[control.params]`` as keyword arguments and sees the
+whole batch at once, as NumPy arrays, through an :class:`Observation`:
+
+    update(self, obs) -> dict      at every control update: {"target": (B, R, 2)}
+                                   and optionally {"release": (B, R)}, held until the next update
+    release(self, obs) -> (B, R)   optional: every control step from t_react on
+    reset(self, obs)               optional: once, before the first step
+
+A :class:`Hook` calls them between the cell update and the row of a step
+(docs/model.md §11, between items 2 and 3), so the robots steer to the
+targets and release the rates in that same step, as they would the built-in
+law's. Python is called once per update (and per step for ``release``) for
+the whole batch, never per member or robot.
+"""
+
+from __future__ import annotations
+
+import importlib
+import importlib.util
+import pickle
+import sys
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from .config import ConfigError
+from .simulation import SimulationError
+
+
+@dataclass(frozen=True)
+class Observation:
+    """What a controller sees at control step ``step`` (t = step * dt).
+    B members, S sensors, R robots; arrays are fresh copies, safe to keep."""
+
+    t: float
+    step: int
+    dt: float
+    domain: tuple[float, float]  # (Lx, Ly): targets must lie in [0, Lx] x [0, Ly]
+    sensor_xy: np.ndarray  # (S, 2) sensor positions (shared by the batch)
+    readings: np.ndarray  # (B, S) this step's readings (noise included), f64
+    robot_xy: np.ndarray  # (B, R, 2) robot positions
+    robot_v: np.ndarray  # (B, R, 2) robot velocities
+    labels: np.ndarray  # (B, S) int: each sensor's exact Voronoi cell (nearest robot) as of the last update
+    cells: np.ndarray | None  # Gabriel cells only: (B, S, max_overlap) robots whose cell holds the sensor, -1 after
+    due: np.ndarray  # (B,) bool: members whose control update is at this step
+    active: np.ndarray  # (B,) bool: members past t_react (robots move and release)
+    K_c: np.ndarray  # (B,) control.K_c of each member
+    safe_band: np.ndarray  # (B, 2) sensors.safe_min, sensors.safe_max of each member
+
+
+class ControllerError(SimulationError):
+    """A controller that failed at run time: the message names it, the
+    member, the time and the array (the command prints it in one line)."""
+
+
+def _config_dir(sc) -> Path:
+    src = sc.source_file
+    return Path(src).parent if src and not src.startswith("<") else Path.cwd()
+
+
+def load_class(sc):
+    """The class control.controller names; ConfigError naming the key if it cannot be had."""
+    spec = sc.control.controller
+    where = f"{sc.source_file or '<config>'}: control.controller = {spec!r}"
+    if spec.count(":") != 1 or not all(spec.split(":")):
+        raise ConfigError(f"{where} must be 'module.path:Class' or 'path/to/file.py:Class'",
+                          key="control.controller")
+    mod_name, cls_name = spec.split(":")
+    if mod_name.endswith(".py") or "/" in mod_name or "\\" in mod_name:
+        path = Path(mod_name)
+        tried = [path] if path.is_absolute() else [_config_dir(sc) / path, Path.cwd() / path]
+        path = next((p for p in tried if p.is_file()), None)
+        if path is None:
+            raise ConfigError(f"{where}: no file {' or '.join(map(str, dict.fromkeys(tried)))} (a relative path is "
+                              "looked up in the config's folder, then in the current one)", key="control.controller")
+        name = f"taichi_mas_controller_{abs(hash(str(path.resolve())))}"
+        module = sys.modules.get(name)
+        if module is None:
+            try:
+                ispec = importlib.util.spec_from_file_location(name, path)
+                module = importlib.util.module_from_spec(ispec)
+                ispec.loader.exec_module(module)
+            except Exception as e:  # the user's file: say what it raised, in one line
+                raise ConfigError(f"{where}: importing {path} raised {type(e).__name__}: {_one_line(e)}",
+                                  key="control.controller") from None
+            sys.modules[name] = module  # only once it imported whole (pickling a controller needs it there)
+    else:
+        try:
+            module = importlib.import_module(mod_name)
+        except Exception as e:
+            raise ConfigError(f"{where}: importing {mod_name} raised {type(e).__name__}: {_one_line(e)}",
+                              key="control.controller") from None
+    cls = getattr(module, cls_name, None)
+    if not isinstance(cls, type):
+        raise ConfigError(f"{where}: {mod_name} has no class {cls_name}", key="control.controller")
+    if not callable(getattr(cls, "update", None)):
+        raise ConfigError(f"{where}: {cls_name} has no update(self, obs) method", key="control.controller")
+    return cls
+
+
+def build(sc):
+    """The controller of a batch: its class called with [control.params]."""
+    cls = load_class(sc)
+    try:
+        return cls(**sc.control.params)
+    except Exception as e:
+        raise ConfigError(f"{sc.source_file or '<config>'}: control.params: {cls.__name__}(**params) raised "
+                          f"{type(e).__name__}: {_one_line(e)}", key="control.params") from None
+
+
+def _one_line(e: BaseException) -> str:
+    return " ".join(str(e).split()) or "(no message)"
+
+
+class Hook:
+    """Calls a batch's controller at its steps and writes what it returns
+    into the State (the robots' targets, st.centroid; the release rates,
+    st.release, with ipar.own_release telling the kernels to keep them)."""
+
+    def __init__(self, sim):
+        self.sim = sim
+        scs = sim.scenarios
+        sc = scs[0]
+        self.spec = sc.control.controller
+        self.name = f"controller {self.spec}"
+        self.obj = build(sc)
+        self.has_release = callable(getattr(self.obj, "release", None))
+        self.react = np.array([s.react_step for s in scs], dtype=np.int64)
+        self.period = sc.period_steps  # shared by a batch (simulation.BATCH_RULE)
+        self.dt = sc.time.dt
+        self.domain = (sc.grid.Lx, sc.grid.Ly)
+        self.K_c = np.array([s.control.K_c for s in scs])
+        self.band = np.array([[s.sensors.safe_min, s.sensors.safe_max] for s in scs])
+        self.held = None  # (B, R) release rates from update, until the next one
+        self.last = None  # (step, target or None, release or None): what step `step` wrote
+        self.started = False
+
+    def restart(self) -> None:
+        """A run from t = 0 again (Simulation.reset): a fresh controller, nothing held."""
+        if self.started or self.last is not None:
+            self.obj = build(self.sim.scenarios[0])
+            self.has_release = callable(getattr(self.obj, "release", None))
+        self.held = self.last = None
+        self.started = False
+        self._owned = None  # the upload set ipar.own_release back to 0
+
+    # --- what the controller sees --------------------------------------------------
+    def observation(self, st, n: int) -> Observation:
+        sim = self.sim
+        S, R = sim.shape.n_sensors, sim.shape.n_robots
+        due, active = self._due(n), n >= self.react
+        cells = None
+        if sim.shape.gabriel:
+            member = st.member.to_numpy()[:, :S]
+            count = st.n_member.to_numpy()[:, :S]
+            cells = np.where(np.arange(member.shape[2])[None, None, :] < count[:, :, None], member, -1)
+        return Observation(
+            t=n * self.dt, step=n, dt=self.dt, domain=self.domain,
+            sensor_xy=np.array(sim.sensor_positions, dtype=np.float64).reshape(-1, 2),
+            readings=st.reading.to_numpy()[:, :S].astype(np.float64),
+            robot_xy=st.pos.to_numpy()[:, :R], robot_v=st.vel.to_numpy()[:, :R],
+            labels=st.label.to_numpy()[:, :S].astype(np.int64), cells=cells, due=due, active=active,
+            K_c=self.K_c.copy(), safe_band=self.band.copy())
+
+    def _due(self, n: int) -> np.ndarray:
+        return (n >= self.react) & ((n - self.react) % self.period == 0)
+
+    # --- the calls ---------------------------------------------------------------
+    def control(self, st, n: int) -> None:
+        """At step n, after the cell update: update where due, release where active."""
+        if n < 0:
+            return
+        if self.last is not None and self.last[0] == n:  # this step again (observe, then advance)
+            self._write(st, n, *self.last[1:])
+            return
+        due, active = self._due(n), n >= self.react
+        obs = None
+        if not self.started:
+            self.started = True
+            if callable(getattr(self.obj, "reset", None)):
+                obs = self.observation(st, n)
+                self._call("reset", obs, n)
+        target = release = None
+        if due.any():
+            obs = obs or self.observation(st, n)
+            out = self._call("update", obs, n)
+            if not isinstance(out, dict) or "target" not in out:
+                raise ControllerError(f"{self.name}: update() at t = {n * self.dt:g} s (step {n}) returned "
+                                      f"{type(out).__name__}, not a dict with a 'target' (B, R, 2) array")
+            target = self._check(out["target"], "target", n, (3,), due)
+            if "release" in out and not self.has_release:
+                self.held = self._check(out["release"], "release", n, (2,), due)
+        if active.any() and (self.has_release or self.held is not None):
+            if self.has_release:
+                obs = obs or self.observation(st, n)
+                release = self._check(self._call("release", obs, n), "release", n, (2,), active)
+            else:
+                release = self.held
+            release = np.where(active[:, None], release, 0.0)
+        self.last = (n, target, release)
+        self._write(st, n, target, release)
+
+    def _call(self, what: str, obs: Observation, n: int):
+        try:
+            return getattr(self.obj, what)(obs)
+        except Exception as e:
+            raise ControllerError(f"{self.name}: {what}() raised {type(e).__name__} at t = {n * self.dt:g} s "
+                                  f"(step {n}): {_one_line(e)}") from None
+
+    def _check(self, a, what: str, n: int, ndim, rows: np.ndarray) -> np.ndarray:
+        """The array a controller returned: its shape, finite, targets inside
+        the domain, rates >= 0; only the members in `rows` are checked (the
+        others' values are not used)."""
+        B, R = self.sim.shape.B, self.sim.shape.n_robots
+        shape = (B, R, 2) if what == "target" else (B, R)
+        at = f"{self.name}: at t = {n * self.dt:g} s (step {n})"
+        try:
+            arr = np.asarray(a, dtype=np.float64)
+        except (TypeError, ValueError) as e:
+            raise ControllerError(f"{at}, {what} is not an array of numbers ({_one_line(e)})") from None
+        if arr.shape != shape:
+            raise ControllerError(f"{at}, {what} has shape {arr.shape}; expected {shape} "
+                                  f"({'B, R, 2' if what == 'target' else 'B, R'}: members, robots"
+                                  f"{', x and y' if what == 'target' else ''})")
+        for b in np.flatnonzero(rows):
+            bad = ~np.isfinite(arr[b])
+            if bad.any():
+                r = int(np.argwhere(bad)[0][0])
+                v = f"({arr[b, r, 0]:g}, {arr[b, r, 1]:g})" if what == "target" else f"{arr[b, r]:g}"
+                raise ControllerError(f"{at}, member {b}: {what} of robot {r + 1} = {v} is not finite")
+            if what == "target":
+                Lx, Ly = self.domain
+                out = (arr[b, :, 0] < 0) | (arr[b, :, 0] > Lx) | (arr[b, :, 1] < 0) | (arr[b, :, 1] > Ly)
+                if out.any():
+                    r = int(np.flatnonzero(out)[0])
+                    raise ControllerError(f"{at}, member {b}: target of robot {r + 1} = ({arr[b, r, 0]:g}, "
+                                          f"{arr[b, r, 1]:g}) lies outside the domain [0, {Lx:g}] x [0, {Ly:g}]")
+            elif (arr[b] < 0).any():
+                r = int(np.flatnonzero(arr[b] < 0)[0])
+                raise ControllerError(f"{at}, member {b}: release of robot {r + 1} = {arr[b, r]:g} is negative "
+                                      "(a robot releases neutraliser at a rate >= 0)")
+        return arr
+
+    def _write(self, st, n: int, target, release) -> None:
+        due, active = self._due(n), n >= self.react
+        R = self.sim.shape.n_robots
+        if target is not None:
+            c = st.centroid.to_numpy()
+            c[due, :R] = target[due]
+            st.centroid.from_numpy(c)
+        if release is not None:
+            u = st.release.to_numpy()
+            u[:, :R] = release
+            st.release.from_numpy(u)
+            self._own_release(st, True)
+
+    def _own_release(self, st, on: bool) -> None:
+        if getattr(self, "_owned", None) != on:
+            from .engine import set_own_release
+
+            set_own_release(st, 1 if on else 0)
+            self._owned = on
+
+    # --- checkpoints ---------------------------------------------------------------
+    def state(self) -> bytes:
+        """The controller and what the hook holds, for a checkpoint: the
+        controller object is pickled whole (a controller that cannot be
+        pickled cannot be checkpointed, and the save says so)."""
+        try:
+            return pickle.dumps({"obj": self.obj, "held": self.held, "last": self.last, "started": self.started})
+        except Exception as e:
+            raise ControllerError(f"{self.name} cannot be saved in a checkpoint: pickling it raised "
+                                  f"{type(e).__name__}: {_one_line(e)}; make its state picklable, or set "
+                                  "run.checkpoint_every = 0") from None
+
+    def restore(self, blob: bytes, st) -> None:
+        d = pickle.loads(blob)
+        self.obj, self.held, self.last, self.started = d["obj"], d["held"], d["last"], d["started"]
+        self.has_release = callable(getattr(self.obj, "release", None))
+        self._owned = None
+        self._own_release(st, self.has_release or self.held is not None)

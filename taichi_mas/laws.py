@@ -1,0 +1,68 @@
+"""Control laws written against the controller interface (taichi_mas.controllers,
+docs/model.md §14), in NumPy over the whole batch at once.
+
+``CVT`` is the built-in law (docs/model.md §6-7) written again from the
+observation alone: the test that the interface is complete is that it
+reproduces the built-in run (tests/test_controllers.py).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+MASS_EPS = 1e-12  # a cell of less density mass has no centroid: the robot's own position (cells.MASS_EPS)
+
+
+def cell_index(obs) -> tuple[np.ndarray, np.ndarray]:
+    """(cell index + member * R, sensor index) of every (sensor, cell)
+    pair: one per sensor with exact cells, one per cell holding it with
+    Gabriel cells (obs.cells)."""
+    B, S = obs.readings.shape
+    R = obs.robot_xy.shape[1]
+    if obs.cells is None:
+        cell = obs.labels
+        sensor = np.broadcast_to(np.arange(S), (B, S))
+        member = np.broadcast_to(np.arange(B)[:, None], (B, S))
+        return (cell + member * R).ravel(), (sensor + member * S).ravel()
+    held = obs.cells >= 0
+    member = np.broadcast_to(np.arange(B)[:, None, None], obs.cells.shape)
+    sensor = np.broadcast_to(np.arange(S)[None, :, None], obs.cells.shape)
+    return (obs.cells + member * R)[held], (sensor + member * S)[held]
+
+
+def cell_sums(obs, values: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """(sum of values (B, S) over each cell's sensors, the cell's sensor count), both (B, R)."""
+    B, R = obs.robot_xy.shape[:2]
+    cell, sensor = cell_index(obs)
+    total = np.bincount(cell, weights=values.ravel()[sensor], minlength=B * R).reshape(B, R)
+    count = np.bincount(cell, minlength=B * R).reshape(B, R)
+    return total, count
+
+
+def centroids(obs, density: np.ndarray) -> np.ndarray:
+    """Each cell's centroid under density (B, S), (B, R, 2); the robot's
+    position where the cell's density mass is below MASS_EPS."""
+    q = obs.sensor_xy
+    m, _ = cell_sums(obs, density)
+    mx, _ = cell_sums(obs, density * q[None, :, 0])
+    my, _ = cell_sums(obs, density * q[None, :, 1])
+    ok = m > MASS_EPS
+    safe = np.where(ok, m, 1.0)
+    return np.where(ok[..., None], np.stack([mx / safe, my / safe], axis=-1), obs.robot_xy)
+
+
+def mean_reading(obs) -> np.ndarray:
+    """Each cell's mean reading (B, R), 0 for a cell without sensors."""
+    total, count = cell_sums(obs, obs.readings)
+    return np.where(count > 0, total / np.maximum(count, 1), 0.0)
+
+
+class CVT:
+    """The paper's law: steer to the centroid of the cell under the density
+    max(reading, 0); release K_c times the cell's mean reading, at least 0."""
+
+    def update(self, obs):
+        return {"target": centroids(obs, np.maximum(obs.readings, 0.0))}
+
+    def release(self, obs):
+        return np.maximum(0.0, obs.K_c[:, None] * mean_reading(obs))

@@ -1,0 +1,170 @@
+"""Control laws of the user's own (taichi_mas.controllers, docs/model.md §14).
+
+The interface is complete if the built-in law, written against it
+(taichi_mas.laws.CVT, from the observation alone), reproduces the built-in
+run: measured 2.9e-15 (exact cells) and 3.6e-15 (Gabriel cells) of the peak
+sensor sum over the paper's run; the bound is 1e-12. Then what a controller
+may get wrong: each mistake stops the run naming the controller, the
+member, the time and the array.
+"""
+
+import subprocess
+import sys
+import textwrap
+
+import numpy as np
+import pytest
+
+from taichi_mas import config, engine
+from taichi_mas.controllers import ControllerError
+from taichi_mas.simulation import Simulation
+
+PAPER = "configs/paper_icma05.toml"
+QUIET = ["render.enabled=false"]
+CVT = ["control.controller=taichi_mas.laws:CVT"]
+
+
+def close_to_builtin(keys, driver=None):
+    a = Simulation(config.load(PAPER, QUIET + keys)).run().series(0)
+    sim = Simulation(config.load(PAPER, QUIET + keys + CVT), engine_name=driver)
+    b = sim.run().series(0)
+    peak = np.max(a[:, engine.C_SUM])
+    assert np.max(np.abs(a[:, engine.C_SUM] - b[:, engine.C_SUM])) <= 1e-12 * peak
+    R = 4
+    for r in range(R):
+        for col in (engine.R_X, engine.R_Y, engine.R_U):
+            c = engine.N_BASE + engine.N_PER_ROBOT * r + col
+            assert np.max(np.abs(a[:, c] - b[:, c])) <= 1e-12 * max(np.max(np.abs(a[:, c])), 1.0)
+    return sim
+
+
+@pytest.mark.parametrize("model", ["exact", "gabriel"])
+def test_the_cvt_law_as_a_controller_reproduces_the_builtin_run(model):
+    sim = close_to_builtin([f"voronoi.model={model}"])
+    assert sim.engine == "parallel"  # auto: a controller needs a driver that stops mid-step
+
+
+def test_the_gpu_driver_calls_the_controller_too():
+    close_to_builtin(["time.T=1.0"], driver="gpu")
+
+
+def write_law(tmp_path, body: str, name="law.py"):
+    (tmp_path / name).write_text(textwrap.dedent(body))
+    return str(tmp_path / name)
+
+
+HELD = """
+    import numpy as np
+    from taichi_mas.laws import CVT, mean_reading
+
+    class Held(CVT):
+        '''the CVT law with its release rates fixed at each update (no release method)'''
+        release = None
+
+        def __init__(self, gain):
+            self.gain = gain
+            self.updates = 0
+
+        def reset(self, obs):
+            self.first = obs.step
+
+        def update(self, obs):
+            self.updates += 1
+            out = super().update(obs)
+            out["release"] = np.maximum(0.0, self.gain * mean_reading(obs))
+            return out
+"""
+
+
+def test_a_release_returned_by_update_is_held_until_the_next_update(tmp_path):
+    path = write_law(tmp_path, HELD)
+    sc = config.load(PAPER, QUIET + ["time.T=1.0", f"control.controller={path}:Held", "control.params.gain=0.05"])
+    sim = Simulation(sc).run()
+    rows = sim.series(0)
+    hook = sim.driver.hook
+    assert hook.obj.first == 0 and hook.obj.updates == 9  # t = 0.2, 0.3, .., 1.0
+    u = rows[:, engine.N_BASE + engine.R_U]
+    react, period = sc.react_step, sc.period_steps
+    assert np.all(u[:react] == 0) and u[react] > 0
+    for n in range(react, len(u)):  # constant between updates, changing at them
+        start = react + (n - react) // period * period
+        assert u[n] == u[start]
+    assert u[react + period] != u[react]
+    sim.reset()  # from t = 0 again: a fresh controller (reset() and update() called anew)
+    np.testing.assert_array_equal(sim.run().series(0), rows)
+    assert sim.driver.hook.obj.updates == 9
+
+
+def test_a_checkpoint_keeps_the_controller_state(tmp_path):
+    # the controller counts its updates; a run saved half-way and resumed in a
+    # new Simulation goes on with that count and the same numbers, bit for bit
+    from taichi_mas import checkpoint, runtime
+
+    path = write_law(tmp_path, HELD)
+    sc = config.load(PAPER, QUIET + ["time.T=1.0", f"control.controller={path}:Held", "control.params.gain=0.05"])
+    whole = Simulation(sc).run().series(0).copy()
+    sim = Simulation(sc)
+    sim.advance(320)
+    extra = {"config_sha256": "-", "ran_on": runtime.current().arch, "engine": sim.engine}
+    checkpoint.save(tmp_path / "c.pkl", sim, [], extra)
+    again = Simulation(sc)
+    checkpoint.restore(again, [], checkpoint.read(tmp_path / "c.pkl"))
+    assert again.driver.hook.obj.updates == 5  # t = 0.2 .. 0.6
+    again.advance(again.n_total - again.n, observe_last=True)
+    np.testing.assert_array_equal(again.series(0), whole)
+    assert again.driver.hook.obj.updates == 9
+
+
+BAD = {
+    "raises": ("raise ValueError('no cell for robot 3')", "update() raised ValueError at t = 0.2 s (step 100): "
+               "no cell for robot 3"),
+    "not a dict": ("return obs.robot_xy", "returned ndarray, not a dict with a 'target'"),
+    "shape": ("return {'target': obs.robot_xy[:, :3]}", "target has shape (1, 3, 2); expected (1, 4, 2)"),
+    "nan": ("t = obs.robot_xy.copy(); t[0, 2, 1] = float('nan'); return {'target': t}",
+            "member 0: target of robot 3 = (0.66, nan) is not finite"),
+    "outside": ("t = obs.robot_xy.copy(); t[0, 1] = (0.5, 1.5); return {'target': t}",
+                "member 0: target of robot 2 = (0.5, 1.5) lies outside the domain [0, 1] x [0, 1]"),
+    "negative release": ("return {'target': obs.robot_xy, 'release': -obs.robot_xy[..., 0]}",
+                         "member 0: release of robot 1 = -0.33 is negative"),
+}
+
+
+@pytest.mark.parametrize("case", BAD)
+def test_a_controller_that_goes_wrong_stops_the_run_naming_it(tmp_path, case):
+    line, words = BAD[case]
+    path = write_law(tmp_path, f"class Bad:\n    def update(self, obs):\n        {line}\n")
+    sc = config.load(PAPER, QUIET + ["time.T=0.4", f"control.controller={path}:Bad"])
+    with pytest.raises(ControllerError) as e:
+        Simulation(sc).run()
+    msg = str(e.value)
+    assert msg.startswith(f"controller {path}:Bad: ") and words in msg and "\n" not in msg, msg
+
+
+def test_the_command_prints_one_line_and_writes_nothing(tmp_path):
+    path = write_law(tmp_path, "class Bad:\n    def update(self, obs):\n        return {'target': 2 * obs.robot_xy}\n")
+    out = tmp_path / "out"
+    r = subprocess.run([sys.executable, "-m", "taichi_mas.cli", "run", PAPER, "--out", str(out), "--set",
+                        f"control.controller={path}:Bad"], capture_output=True, text=True, timeout=300)
+    assert r.returncode == 3, r.stderr
+    err = [ln for ln in r.stderr.splitlines() if ln.startswith("error:")]
+    assert len(err) == 1 and "lies outside the domain" in err[0] and "Traceback" not in r.stderr
+    assert not (out / "summary.json").exists() and not (out / "series.csv").exists()
+
+
+@pytest.mark.parametrize("keys,words", [
+    (["control.controller=taichi_mas.laws"], "must be 'module.path:Class'"),
+    (["control.controller=taichi_mas.laws:Nope"], "taichi_mas.laws has no class Nope"),
+    (["control.controller=no/such/file.py:Law"], "no file"),
+    (["control.controller=taichi_mas.laws:CVT", "control.mode=uniform"], "leave control.mode = 'cvt'"),
+    (["control.params.gain=2"], "control.params is for control.controller"),
+    (["control.controller=taichi_mas.laws:CVT", "run.engine=fused"], "cannot stop mid-step"),
+])
+def test_a_bad_controller_config_is_refused_before_the_run(keys, words):
+    with pytest.raises(config.ConfigError, match=words):
+        Simulation(config.load(PAPER, QUIET + keys))
+
+
+def test_unknown_params_are_refused_naming_the_key(tmp_path):
+    path = write_law(tmp_path, HELD)
+    with pytest.raises(config.ConfigError, match=r"control.params: Held\(\*\*params\) raised TypeError"):
+        Simulation(config.load(PAPER, QUIET + [f"control.controller={path}:Held", "control.params.gian=0.05"]))

@@ -247,7 +247,7 @@ class Hook:
         return arr
 
     def _write(self, st, n: int, target, release) -> None:
-        due, active = self._due(n), n >= self.react
+        due = self._due(n)
         R = self.sim.shape.n_robots
         if target is not None:
             c = st.centroid.to_numpy()

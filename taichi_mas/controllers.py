@@ -19,6 +19,7 @@ the whole batch, never per member or robot.
 
 from __future__ import annotations
 
+import hashlib
 import importlib
 import importlib.util
 import pickle
@@ -78,7 +79,8 @@ def load_class(sc):
         if path is None:
             raise ConfigError(f"{where}: no file {' or '.join(map(str, dict.fromkeys(tried)))} (a relative path is "
                               "looked up in the config's folder, then in the current one)", key="control.controller")
-        name = f"taichi_mas_controller_{abs(hash(str(path.resolve())))}"
+        # a name that is the same in every process, so that a pickled controller loads on --resume
+        name = "taichi_mas_controller_" + hashlib.sha1(str(path.resolve()).encode()).hexdigest()[:16]
         module = sys.modules.get(name)
         if module is None:
             try:
@@ -168,7 +170,9 @@ class Hook:
             K_c=self.K_c.copy(), safe_band=self.band.copy())
 
     def _due(self, n: int) -> np.ndarray:
-        return (n >= self.react) & ((n - self.react) % self.period == 0)
+        """The members whose cell update is at step n: the built-in law's rule
+        (engine.control_due), so the labels the observation holds are fresh."""
+        return (n >= self.react) & (n % self.period == 0)
 
     # --- the calls ---------------------------------------------------------------
     def control(self, st, n: int) -> None:
@@ -194,7 +198,10 @@ class Hook:
                                       f"{type(out).__name__}, not a dict with a 'target' (B, R, 2) array")
             target = self._check(out["target"], "target", n, (3,), due)
             if "release" in out and not self.has_release:
-                self.held = self._check(out["release"], "release", n, (2,), due)
+                new = self._check(out["release"], "release", n, (2,), due)
+                held = np.zeros_like(new) if self.held is None else self.held.copy()
+                held[due] = new[due]  # a member not due keeps its own until its next update
+                self.held = held
         if active.any() and (self.has_release or self.held is not None):
             if self.has_release:
                 obs = obs or self.observation(st, n)
@@ -279,7 +286,14 @@ class Hook:
                                   "run.checkpoint_every = 0") from None
 
     def restore(self, blob: bytes, st) -> None:
-        d = pickle.loads(blob)
+        from .checkpoint import CheckpointError
+
+        try:
+            d = pickle.loads(blob)
+        except Exception as e:
+            raise CheckpointError(f"the checkpoint's {self.name} does not load here ({type(e).__name__}: "
+                                  f"{_one_line(e)}); is its file where it was? Else run the config again "
+                                  "without --resume") from None
         self.obj, self.held, self.last, self.started = d["obj"], d["held"], d["last"], d["started"]
         self.has_release = callable(getattr(self.obj, "release", None))
         self._owned = None

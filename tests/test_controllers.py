@@ -86,33 +86,74 @@ def test_a_release_returned_by_update_is_held_until_the_next_update(tmp_path):
     u = rows[:, engine.N_BASE + engine.R_U]
     react, period = sc.react_step, sc.period_steps
     assert np.all(u[:react] == 0) and u[react] > 0
+    assert react % period == 0
     for n in range(react, len(u)):  # constant between updates, changing at them
-        start = react + (n - react) // period * period
-        assert u[n] == u[start]
+        assert u[n] == u[n // period * period]
     assert u[react + period] != u[react]
     sim.reset()  # from t = 0 again: a fresh controller (reset() and update() called anew)
     np.testing.assert_array_equal(sim.run().series(0), rows)
     assert sim.driver.hook.obj.updates == 9
 
 
+SAVE = """
+import sys
+from taichi_mas import checkpoint, config, runtime
+from taichi_mas.simulation import Simulation
+runtime.init("cpu", "f64")
+sc = config.load(sys.argv[1], sys.argv[3:])
+sim = Simulation(sc)
+sim.advance(320)
+checkpoint.save(sys.argv[2], sim, [], {"config_sha256": "-", "ran_on": runtime.current().arch, "engine": sim.engine})
+"""
+
+
 def test_a_checkpoint_keeps_the_controller_state(tmp_path):
-    # the controller counts its updates; a run saved half-way and resumed in a
-    # new Simulation goes on with that count and the same numbers, bit for bit
-    from taichi_mas import checkpoint, runtime
+    # the controller counts its updates; a run saved half-way in another
+    # process and resumed here goes on with that count and the same
+    # numbers, bit for bit (the file controller's module name is the same
+    # in both processes)
+    from taichi_mas import checkpoint
 
     path = write_law(tmp_path, HELD)
-    sc = config.load(PAPER, QUIET + ["time.T=1.0", f"control.controller={path}:Held", "control.params.gain=0.05"])
+    keys = QUIET + ["time.T=1.0", f"control.controller={path}:Held", "control.params.gain=0.05"]
+    sc = config.load(PAPER, keys)
     whole = Simulation(sc).run().series(0).copy()
-    sim = Simulation(sc)
-    sim.advance(320)
-    extra = {"config_sha256": "-", "ran_on": runtime.current().arch, "engine": sim.engine}
-    checkpoint.save(tmp_path / "c.pkl", sim, [], extra)
+    subprocess.run([sys.executable, "-c", SAVE, PAPER, str(tmp_path / "c.pkl"), *keys], check=True, timeout=300)
     again = Simulation(sc)
     checkpoint.restore(again, [], checkpoint.read(tmp_path / "c.pkl"))
     assert again.driver.hook.obj.updates == 5  # t = 0.2 .. 0.6
     again.advance(again.n_total - again.n, observe_last=True)
     np.testing.assert_array_equal(again.series(0), whole)
     assert again.driver.hook.obj.updates == 9
+
+
+STEER = """
+import numpy as np
+
+class Centre:
+    # every robot to the middle of the domain; the built-in release law
+    def update(self, obs):
+        self.calls = getattr(self, "calls", 0) + 1
+        return {"target": np.full(obs.robot_xy.shape, 0.5)}
+"""
+
+
+def test_the_targets_take_effect_and_a_step_is_not_asked_twice(tmp_path):
+    path = write_law(tmp_path, STEER)
+    sc = config.load(PAPER, QUIET + ["time.T=2.0", f"control.controller={path}:Centre"])
+    sim = Simulation(sc)
+    sim.advance(150)
+    sim.observe()  # step 150, an update: then advance does step 150 again, without asking again
+    sim.advance(sim.n_total - sim.n, observe_last=True)
+    rows = sim.series(0)
+    assert sim.driver.hook.obj.calls == 19  # t = 0.2, 0.3, .., 2.0
+    for r in range(4):
+        base = engine.N_BASE + engine.N_PER_ROBOT * r
+        assert np.all(rows[100:, base + engine.R_CX] == 0.5) and np.all(rows[100:, base + engine.R_CY] == 0.5)
+        d = np.hypot(rows[:, base + engine.R_X] - 0.5, rows[:, base + engine.R_Y] - 0.5)
+        assert d[-1] < 0.5 * d[0]  # on its way to the middle (a PD law with damping, a_max = 1)
+    plain = Simulation(sc).run().series(0)
+    np.testing.assert_array_equal(plain, rows)
 
 
 BAD = {

@@ -10,6 +10,7 @@ NaN check, snapshots, frames) do everything else.
 from __future__ import annotations
 
 import hashlib
+import json
 import math
 import time
 from dataclasses import dataclass, replace
@@ -178,7 +179,7 @@ BATCH_RULE = {
     "run.chunk_steps": lambda s: s.run.chunk_steps,
     "run.fuse_substeps": lambda s: s.run.fuse_substeps,
     "control.controller and control.params (one controller sees the whole batch)":
-        lambda s: (s.control.controller, sorted(s.control.params.items())),
+        lambda s: (s.control.controller, json.dumps(s.control.params, sort_keys=True)),  # hashable: a sweep groups by it
 }
 
 

@@ -184,15 +184,20 @@ def test_stencil_matches_numpy_twin(precision, request):
         from taichi_mas.reference import initial_field
 
         ref = initial_field(sc)
+    tol = 1e-13 if precision == "f64" else 1e-5
+    assert np.max(np.abs(sim.field() - twin(ref, sc, n))) < tol
 
+
+def twin(ref, sc, n):
+    """n control steps of the NumPy twin (one substep each) from ref, with
+    the scenario's fixed sources."""
     def at(t):
         return [(s.position[0], s.position[1], s.strength * (math.exp(-s.decay * t) if s.profile == "exp" else 1))
                 for s in sc.sources]
 
     for m in range(n):
         ref = step_field(ref, sc, at, m * sc.time.dt)
-    tol = 1e-13 if precision == "f64" else 1e-5
-    assert np.max(np.abs(sim.field() - ref)) < tol
+    return ref
 
 
 def test_identical_runs_bitwise_identical():

@@ -14,10 +14,10 @@ import numpy as np
 import pytest
 
 from taichi_mas import boundary, config, engine, metrics
-from taichi_mas.reference import initial_field, step_field, trapezoid_mass
+from taichi_mas.reference import initial_field, trapezoid_mass
 from taichi_mas.simulation import Simulation
 
-from test_field import scenario  # the 31 x 31 shape test_field compiles
+from test_field import scenario, twin  # the 31 x 31 shape test_field compiles
 from test_ledger import check as check_ledger
 
 PAPER = "configs/paper_icma05.toml"
@@ -121,14 +121,7 @@ def test_segments_step_as_the_numpy_twin(tmp_path, driver):
     sim = Simulation(sc, engine_name=driver)
     n = 20
     sim.advance(n, observe_last=True)
-    ref = initial_field(sc)
-
-    def at(t):
-        return [(s.position[0], s.position[1], s.strength * (math.exp(-s.decay * t) if s.profile == "exp" else 1))
-                for s in sc.sources]
-
-    for m in range(n):
-        ref = step_field(ref, sc, at, m * sc.time.dt)
+    ref = twin(initial_field(sc), sc, n)
     got = sim.field()
     assert np.max(np.abs(got - ref)) < 1e-13
     # the window and the x0 segment hold their values, y1's Robin segment moves

@@ -138,16 +138,21 @@ class Hook:
         self.domain = (sc.grid.Lx, sc.grid.Ly)
         self.K_c = np.array([s.control.K_c for s in scs])
         self.band = np.array([[s.sensors.safe_min, s.sensors.safe_max] for s in scs])
+        from .layouts import sensor_positions
+
+        self.sensor_xy = np.array(sensor_positions(sc), dtype=np.float64).reshape(-1, 2)  # the batch's (BATCH_RULE)
         self.held = None  # (B, R) release rates from update, until the next one
         self.last = None  # (step, target or None, release or None): what step `step` wrote
         self.started = False
+        self.cells = None  # (labels, Gabriel cells) as of the last update: they change only then
+        self._owned = None  # what ipar.own_release holds, once this hook set it
 
     def restart(self) -> None:
         """A run from t = 0 again (Simulation.reset): a fresh controller, nothing held."""
         if self.started or self.last is not None:
             self.obj = build(self.sim.scenarios[0])
             self.has_release = callable(getattr(self.obj, "release", None))
-        self.held = self.last = None
+        self.held = self.last = self.cells = None
         self.started = False
         self._owned = None  # the upload set ipar.own_release back to 0
 
@@ -156,17 +161,19 @@ class Hook:
         sim = self.sim
         S, R = sim.shape.n_sensors, sim.shape.n_robots
         due, active = self._due(n), n >= self.react
-        cells = None
-        if sim.shape.gabriel:
-            member = st.member.to_numpy()[:, :S]
-            count = st.n_member.to_numpy()[:, :S]
-            cells = np.where(np.arange(member.shape[2])[None, None, :] < count[:, :, None], member, -1)
+        if self.cells is None or due.any():  # read back only where an update may have changed them
+            cells = None
+            if sim.shape.gabriel:
+                member = st.member.to_numpy()[:, :S]
+                count = st.n_member.to_numpy()[:, :S]
+                cells = np.where(np.arange(member.shape[2])[None, None, :] < count[:, :, None], member, -1)
+            self.cells = (st.label.to_numpy()[:, :S].astype(np.int64), cells)
+        labels, cells = self.cells
         return Observation(
-            t=n * self.dt, step=n, dt=self.dt, domain=self.domain,
-            sensor_xy=np.array(sim.sensor_positions, dtype=np.float64).reshape(-1, 2),
+            t=n * self.dt, step=n, dt=self.dt, domain=self.domain, sensor_xy=self.sensor_xy.copy(),
             readings=st.reading.to_numpy()[:, :S].astype(np.float64),
             robot_xy=st.pos.to_numpy()[:, :R], robot_v=st.vel.to_numpy()[:, :R],
-            labels=st.label.to_numpy()[:, :S].astype(np.int64), cells=cells, due=due, active=active,
+            labels=labels.copy(), cells=None if cells is None else cells.copy(), due=due, active=active,
             K_c=self.K_c.copy(), safe_band=self.band.copy())
 
     def _due(self, n: int) -> np.ndarray:
@@ -196,16 +203,16 @@ class Hook:
             if not isinstance(out, dict) or "target" not in out:
                 raise ControllerError(f"{self.name}: update() at t = {n * self.dt:g} s (step {n}) returned "
                                       f"{type(out).__name__}, not a dict with a 'target' (B, R, 2) array")
-            target = self._check(out["target"], "target", n, (3,), due)
+            target = self._check(out["target"], "target", n, due)
             if "release" in out and not self.has_release:
-                new = self._check(out["release"], "release", n, (2,), due)
+                new = self._check(out["release"], "release", n, due)
                 held = np.zeros_like(new) if self.held is None else self.held.copy()
                 held[due] = new[due]  # a member not due keeps its own until its next update
                 self.held = held
         if active.any() and (self.has_release or self.held is not None):
             if self.has_release:
                 obs = obs or self.observation(st, n)
-                release = self._check(self._call("release", obs, n), "release", n, (2,), active)
+                release = self._check(self._call("release", obs, n), "release", n, active)
             else:
                 release = self.held
             release = np.where(active[:, None], release, 0.0)
@@ -219,7 +226,7 @@ class Hook:
             raise ControllerError(f"{self.name}: {what}() raised {type(e).__name__} at t = {n * self.dt:g} s "
                                   f"(step {n}): {_one_line(e)}") from None
 
-    def _check(self, a, what: str, n: int, ndim, rows: np.ndarray) -> np.ndarray:
+    def _check(self, a, what: str, n: int, rows: np.ndarray) -> np.ndarray:
         """The array a controller returned: its shape, finite, targets inside
         the domain, rates >= 0; only the members in `rows` are checked (the
         others' values are not used)."""
@@ -257,17 +264,18 @@ class Hook:
         due = self._due(n)
         R = self.sim.shape.n_robots
         if target is not None:
-            c = st.centroid.to_numpy()
+            # the members not due keep their targets: read back only when there are such members
+            c = np.zeros(st.centroid.shape) if due.all() else st.centroid.to_numpy()
             c[due, :R] = target[due]
             st.centroid.from_numpy(c)
         if release is not None:
-            u = st.release.to_numpy()
+            u = np.zeros(st.release.shape)  # every member's rates (0 where not active); the rest is padding
             u[:, :R] = release
             st.release.from_numpy(u)
             self._own_release(st, True)
 
     def _own_release(self, st, on: bool) -> None:
-        if getattr(self, "_owned", None) != on:
+        if self._owned != on:
             from .engine import set_own_release
 
             set_own_release(st, 1 if on else 0)
@@ -296,5 +304,6 @@ class Hook:
                                   "without --resume") from None
         self.obj, self.held, self.last, self.started = d["obj"], d["held"], d["last"], d["started"]
         self.has_release = callable(getattr(self.obj, "release", None))
+        self.cells = None  # read back from the restored fields at the next call
         self._owned = None
         self._own_release(st, self.has_release or self.held is not None)

@@ -128,9 +128,9 @@ def member_tables(sc, real: Table, ints: Table, bc: Table, b: int) -> None:
     from .boundary import closed, conditions
 
     for k, name in enumerate(SIDES):
-        for n, (dirichlet, c, c1, c2) in enumerate(conditions(sc, name)):
-            bc[(b, k, n), "c"], bc[(b, k, n), "c1"], bc[(b, k, n), "c2"] = c, c1, c2
-            bc[(b, k, n), "dirichlet"] = 1.0 if dirichlet else 0.0
+        rows = np.array(conditions(sc, name), dtype=np.float64)  # (nodes, 4): Dirichlet flag 1.0/0.0, C, C1, C2
+        at = (b, k, slice(0, len(rows)))
+        bc[at, "dirichlet"], bc[at, "c"], bc[at, "c1"], bc[at, "c2"] = rows.T
     real[b, "walls_open"] = 0.0 if closed(sc) else 1.0
     r = sc.robots
     real[b, "k_p"], real[b, "k_v"], real[b, "a_max"] = r.k_p, r.k_v, r.a_max

@@ -135,9 +135,7 @@ def _sensor_pairs(st: ti.template(), gf: ti.template(), b, s, n):
                 gf.cells.key[b, 0, s * st.max_overlap + a] = key
                 gf.cells.val[b, 0, s * st.max_overlap + a] = s
         else:
-            r = cells.label_exact(st, b, s)
-            st.label[b, s] = r  # what a controller's observation reads (controllers.Observation.labels)
-            gf.cells.key[b, 0, s] = r
+            gf.cells.key[b, 0, s] = cells.label_exact(st, b, s)  # also st.label, which a controller reads
             gf.cells.val[b, 0, s] = s
 
 

@@ -98,6 +98,10 @@ def build_parser() -> argparse.ArgumentParser:
     p = sub.add_parser("plot", help="redraw the figures of a run (or of `paper`) folder without rerunning")
     p.add_argument("dir")
 
+    p = sub.add_parser("compare", help="runs side by side: sensor-sum and safe-share figures, a table of their numbers")
+    p.add_argument("dirs", nargs="+", metavar="RUN_DIR", help="run folders (taichi-mas run --out), the first drawn red")
+    p.add_argument("--out", required=True, help="folder for sensor_sum.png, safe.png, compare.md, compare.json")
+
     p = sub.add_parser("bench", help="performance matrix against NumPy/SciPy baselines (JSON + table)")
     p.add_argument("--quick", action="store_true", help="small matrix, under a minute")
     p.add_argument("--out", default=None,
@@ -311,6 +315,18 @@ def _dispatch(args) -> int:
             return 2
         for p in paths:
             print(p)
+        return 0
+    if args.cmd == "compare":
+        from .render.compare import compare
+
+        try:
+            paths = compare([Path(d) for d in args.dirs], Path(args.out))
+        except (FileNotFoundError, ValueError) as e:
+            print(f"error: {e}", file=sys.stderr)
+            return 2
+        for p in paths:
+            print(p)
+        print((Path(args.out) / "compare.md").read_text(), end="")
         return 0
     if args.cmd == "bench":
         from .bench import main as bench_main

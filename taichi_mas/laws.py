@@ -66,3 +66,47 @@ class CVT:
 
     def release(self, obs):
         return np.maximum(0.0, obs.K_c[:, None] * mean_reading(obs))
+
+
+class PIRelease:
+    """CVT targets with a proportional-integral release law (docs/model.md §14):
+
+        u_i = max(0, K_c m_i + K_i I_i),   I_i <- max(0, I_i + m_i dt)
+
+    m_i is the mean reading of robot i's cell this step (the paper's
+    proportional law, K_c = control.K_c) and I_i its running integral over
+    the steps from t_react on, held at >= 0 so that a cell that went
+    negative (overdosed) does not bank a debt that would hold the release
+    at 0 long after (conditional integration, the usual anti-windup).
+    K_i [mass/s per unit concentration and second] is [control.params] K_i."""
+
+    def __init__(self, K_i: float):
+        if not K_i >= 0:
+            raise ValueError(f"K_i = {K_i!r} must be a number >= 0")
+        self.K_i = float(K_i)
+        self.integral = None  # (B, R)
+
+    def reset(self, obs):
+        self.integral = np.zeros(obs.robot_xy.shape[:2])
+
+    def update(self, obs):
+        return {"target": centroids(obs, np.maximum(obs.readings, 0.0))}
+
+    def release(self, obs):
+        m = mean_reading(obs)
+        if self.integral is None:
+            self.reset(obs)
+        # the members past t_react integrate; the others hold 0 (robots idle)
+        self.integral = np.where(obs.active[:, None], np.maximum(0.0, self.integral + m * obs.dt), 0.0)
+        return np.maximum(0.0, obs.K_c[:, None] * m + self.K_i * self.integral)
+
+
+class AboveBand:
+    """Steer to the centroid of the pollution above the safe band only,
+    density max(reading - safe_max, 0) (docs/model.md §14): a cell whose
+    sensors all read safe has no mass, and its robot holds its place (the
+    cell's centroid is then the robot's own position). The release is the
+    built-in law (no release() here), K_c times the cell's mean reading."""
+
+    def update(self, obs):
+        return {"target": centroids(obs, np.maximum(obs.readings - obs.safe_band[:, 1:2], 0.0))}

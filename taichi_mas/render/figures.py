@@ -307,12 +307,19 @@ def fig_trajectories(run: RunFiles, path: Path) -> Path | None:
     return _save(fig, path)
 
 
-def fig_sensor_sum(runs: dict, path: Path) -> Path:
-    """Fig. 8: the sum of the sensor readings over time, one curve per mode."""
+def _style(key: str, styles: dict | None) -> tuple[str, str, str]:
+    """(label, colour, line style) of a curve: the paper's mode styles, or those given."""
+    return (styles or MODE_STYLE).get(key, (key, "k", "-"))
+
+
+def fig_sensor_sum(runs: dict, path: Path, styles: dict | None = None,
+                   title: str = "Fig. 8  Evolution of the amount of pollutants") -> Path:
+    """Fig. 8: the sum of the sensor readings over time, one curve per mode
+    (or per run, with styles: key -> (label, colour, line style))."""
     fig, ax = _time_plot()
     for mode, run in runs.items():
         s = run.series
-        label, colour, ls = MODE_STYLE.get(mode, (mode, "k", "-"))
+        label, colour, ls = _style(mode, styles)
         y = s["sensor_sum"]
         k = int(np.argmax(y))
         if mode != "uncontrolled" and y[k] > 0:
@@ -320,7 +327,7 @@ def fig_sensor_sum(runs: dict, path: Path) -> Path:
         ax.plot(s["t"], y, color=colour, ls=ls, lw=1.8, label=label)
     ax.set_xlim(0, max(r.sc.time.T for r in runs.values()))
     ax.set_ylim(bottom=min(0.0, min(float(np.min(r.series["sensor_sum"])) for r in runs.values())))
-    _finish_time_plot(ax, "sum of sensor measurements", "Fig. 8  Evolution of the amount of pollutants")
+    _finish_time_plot(ax, "sum of sensor measurements", title)
     return _save(fig, path)
 
 
@@ -389,19 +396,20 @@ def fig_voronoi(run: RunFiles, path: Path) -> Path | None:
     return _save(fig, path)
 
 
-def fig_safe(runs: dict, path: Path) -> Path:
+def fig_safe(runs: dict, path: Path, styles: dict | None = None,
+             title: str = "Fig. 10  Comparison of two robot deployment methods") -> Path:
     """Fig. 10: the share of sensors in the safe band over time (CVT vs uniform in the paper)."""
     fig, ax = _time_plot()
     shown = {m: r for m, r in runs.items() if m != "uncontrolled"} or runs
     for mode, run in shown.items():
         s = run.series
-        label, colour, ls = MODE_STYLE.get(mode, (mode, "k", "-"))
+        label, colour, ls = _style(mode, styles)
         ax.plot(s["t"], 100 * s["safe_fraction"], color=colour, ls=ls, lw=1.8, label=label)
     sc = next(iter(shown.values())).sc
     ax.set_xlim(0, sc.time.T)
     ax.set_ylim(0, 102)
     _finish_time_plot(ax, f"safe sensors [%]  ({sc.sensors.safe_min:g} \u2264 \u03c1 \u2264 {sc.sensors.safe_max:g})",
-                      "Fig. 10  Comparison of two robot deployment methods", legend_loc="lower right")
+                      title, legend_loc="lower right")
     return _save(fig, path)
 
 

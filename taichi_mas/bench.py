@@ -104,6 +104,44 @@ def measure_controller(quick: bool) -> list[dict]:
     return out
 
 
+def measure_moving_sensors(quick: bool) -> dict:
+    """What moving sensors cost on a large grid (docs/model.md §5.1): the
+    large_4096 scenario at side^2 nodes, with its sensors (every 4th node) as
+    the static layout and as one group drifting along a path, the parallel
+    driver, f32 field; per control step over 10 periods (each with one cell
+    update and its re-sort of the sensors), after a compiling step."""
+    import taichi as ti
+
+    from . import config
+    from .simulation import Simulation
+
+    side = 512 if quick else 2048
+    keys = ["render.enabled=false", f"grid.nx={side}", f"grid.ny={side}", "robots.t_react=0", "time.T=1.0",
+            "run.engine=parallel"]
+    if quick:
+        keys.append("robots.count=256")
+    h = 1.0 / (side - 1)
+    last = (side - 1) // 4 * 4 * h  # the last node of a stride-4 row
+    n = (side - 1) // 4 + 1
+    group = ["sensors.layout=none", f"sensors.groups=[{{nx={n}, ny={n}, x_range=[0.0, {last!r}], "
+             f"y_range=[0.0, {last!r}], waypoints=[[{3 * h!r}, {3 * h!r}]], speed={h / 0.01!r}}}]"]
+    out = {"row": "moving_sensors", "nodes": side * side}
+    for label, extra in (("static", []), ("moving", group)):
+        sc = config.load(config_path("large_4096.toml"), keys + extra)
+        sim = Simulation(sc)
+        sim.advance(1)
+        ti.sync()
+        steps = 10 * sc.period_steps
+        t0 = time.perf_counter()
+        sim.advance(steps)
+        ti.sync()
+        out[f"{label}_s_per_step"] = (time.perf_counter() - t0) / steps
+        out["n_sensors"], out["n_robots"], out["period_steps"] = sim.shape.n_sensors, sc.n_robots, sc.period_steps
+        del sim
+    out["moving_over_static"] = out["moving_s_per_step"] / out["static_s_per_step"]
+    return out
+
+
 def measure_startup(arch: str | None = None) -> dict:
     """Wall time of `taichi-mas run` on the paper config, with an empty and a warm offline cache."""
     exe = [sys.executable, "-m", "taichi_mas.cli", "run", str(config_path("paper_icma05.toml")),
@@ -294,6 +332,9 @@ def run(quick: bool, arch: str | None, log=print) -> list[dict]:
     _init("f64", arch)
     for r in measure_controller(quick):
         add(r)
+    _init("f32", arch)
+    add(measure_moving_sensors(quick))
+    _init("f64", arch)
     add(measure_fast_math(arch, quick))
     for r in measure_backends(arch, quick):
         add(r)
@@ -372,6 +413,10 @@ def line(r: dict) -> str:
         return (f"controller, B={r['B']} x {r['steps']} steps of the paper: built-in law {r['builtin_fused_s']:.3f} s "
                 f"(fused), {r['builtin_parallel_s']:.3f} s (parallel); the same law in Python (laws.CVT, parallel) "
                 f"{r['python_cvt_s']:.3f} s = {r['python_over_parallel']:.2f}x the parallel driver's")
+    if k == "moving_sensors":
+        return (f"moving sensors, {r['nodes']:,} nodes, {r['n_sensors']:,} sensors, {r['n_robots']} robots, a cell "
+                f"update every {r['period_steps']} steps (parallel, f32): static {1e3 * r['static_s_per_step']:.2f} "
+                f"ms/step, moving {1e3 * r['moving_s_per_step']:.2f} ms/step = {r['moving_over_static']:.2f}x")
     if k == "batch":
         return (f"batch B={r['B']}: {r['batch_steps_per_s']:.3g} scenario-steps/s vs one by one "
                 f"{r['one_by_one_steps_per_s']:.3g} -> {r['speedup']:.1f}x")

@@ -149,6 +149,7 @@ def estimate(scenarios: Scenario | list[Scenario], precision: str = "f64", rende
     saves checkpoints (`taichi-mas run --out`: taichi_mas/checkpoint.py)."""
     from . import engine as eng
     from .layouts import sensor_count
+    from .mobile import shape_of
     from .simulation import SENSOR_BLOCK, Shape, State, default_chunk_steps, engine_for
 
     scs = [scenarios] if isinstance(scenarios, Scenario) else list(scenarios)
@@ -167,7 +168,7 @@ def estimate(scenarios: Scenario | list[Scenario], precision: str = "f64", rende
                max_ob_wp=max([len(o.waypoints) for s in scs for o in s.obstacles] or [1]),
                substeps=sc.substeps, gabriel=gabriel, max_overlap=min(sc.voronoi.max_overlap, max(R, 1)),
                max_neighbours=min(sc.voronoi.max_neighbours, max(R - 1, 1)), chunk_rows=chunk,
-               precision=precision, sensors_on_nodes=False, noisy=False)
+               precision=precision, sensors_on_nodes=False, noisy=False, **shape_of(sc))
     sizes = {"real": rb, **DTYPE_BYTES}
     specs = State.specs(sh)
     for name_, (_, shape) in specs.items():

@@ -104,6 +104,24 @@ class Source:
 
 
 @dataclass(frozen=True)
+class SensorGroup:
+    """Sensors that move (docs/model.md §5.1): given as points, or as a mesh
+    like sensors.layout = "mesh"; they follow a waypoint path together or,
+    with steer = "controller", the targets a controller returns."""
+    points: tuple[tuple[float, float], ...] = ()  # the group's sensors at t = 0 [length]; or the mesh below
+    nx: int = 0  # mesh (when points is empty): points along x
+    ny: int = 0  # mesh: points along y
+    x_range: tuple[float, float] = (0.0, 0.0)  # mesh: first and last x [length]
+    y_range: tuple[float, float] = (0.0, 0.0)  # mesh: first and last y [length]
+    steer: str = "path"  # "path": the waypoints below; "controller": double integrators steered by control.controller
+    waypoints: tuple[tuple[float, float], ...] = ()  # path: where the group's first sensor goes next, in order [length]
+    speed: float = 0.0  # path: along the waypoints [length/s]; rests at the last one
+    k_p: float = 3.0  # controller: PD gains and saturation, as robots.k_p, k_v, a_max
+    k_v: float = 1.0
+    a_max: float = 1.0
+
+
+@dataclass(frozen=True)
 class Sensors:
     layout: str = "mesh"  # "mesh" | "nodes" | "list" | "none" (docs/model.md §5)
     nx: int = 29  # mesh: points along x
@@ -116,6 +134,7 @@ class Sensors:
     noise_seed: int = 0  # seed of that noise (counter-based: same in a batch or alone)
     safe_min: float = -0.001  # safe band lower bound [concentration] (paper Sec. V)
     safe_max: float = 0.02  # safe band upper bound [concentration]
+    groups: tuple[SensorGroup, ...] = ()  # moving sensors, after the layout's (docs/model.md §5.1)
 
 
 @dataclass(frozen=True)
@@ -481,6 +500,7 @@ CHOICES = {
     "initial.type": ("zero", "gaussian", "file"),
     "sources.*.profile": ("constant", "exp"),
     "sensors.layout": ("mesh", "nodes", "list", "none"),
+    "sensors.groups.*.steer": ("path", "controller"),
     "robots.layout": ("list", "grid", "random"),
     "control.mode": ("cvt", "uniform", "uncontrolled"),
     "voronoi.model": ("exact", "gabriel"),
@@ -567,6 +587,58 @@ def _segments(src, sc: Scenario, name: str) -> None:
                                   f"{axis} = {n * h:.6g}: a node has one condition; end one of them a node short "
                                   f"(nodes lie every {h:.6g})", key=(f"{key}.range", f"boundary.{name}.segments.{taken[n]}.range"))
             taken[n] = k
+
+
+def _sensor_groups(src, sc: Scenario) -> None:
+    """Each moving group: its sensors, its way of moving, a path that keeps
+    every sensor inside the domain (docs/model.md §5.1)."""
+    import numpy as np
+
+    from .layouts import group_points
+
+    for k, g in enumerate(sc.sensors.groups):
+        key = f"sensors.groups.{k}"
+        _choice(src, f"{key}.steer", g.steer, CHOICES["sensors.groups.*.steer"])
+        if g.points and (g.nx or g.ny):
+            raise ConfigError(f"{src}: {key} gives both points and a mesh (nx, ny): give one",
+                              key=(f"{key}.points", f"{key}.nx", f"{key}.ny"))
+        if not g.points:
+            if g.nx < 1 or g.ny < 1:
+                raise ConfigError(f"{src}: {key} needs its sensors: points = [[x, y], ...], or a mesh nx, ny >= 1 "
+                                  "with x_range, y_range", key=(f"{key}.points", f"{key}.nx", f"{key}.ny"))
+        for j, p in enumerate(group_points(g)):
+            _inside(src, f"{key}.points[{j}]" if g.points else f"{key} (mesh point {j})", p, sc,
+                    (f"{key}.points",) if g.points else (f"{key}.x_range", f"{key}.y_range"))
+        if g.steer == "path":
+            _positive(src, f"{key}.speed", g.speed, allow_zero=True)
+            pts = group_points(g)
+            anchor = pts[0]
+            for j, w in enumerate(g.waypoints):
+                _finite(src, f"{key}.waypoints[{j}]", w[0])
+                _finite(src, f"{key}.waypoints[{j}]", w[1])
+                # the group moves rigidly along straight legs and the domain is convex: inside at every
+                # waypoint is inside all the way
+                moved = pts + (np.asarray(w, dtype=np.float64) - anchor)
+                Lx, Ly = sc.grid.Lx, sc.grid.Ly
+                out = np.flatnonzero((moved[:, 0] < 0) | (moved[:, 0] > Lx) | (moved[:, 1] < 0) | (moved[:, 1] > Ly))
+                if len(out):
+                    m = int(out[0])
+                    raise ConfigError(f"{src}: {key}.waypoints[{j}] = ({w[0]:g}, {w[1]:g}) takes the group's sensor "
+                                      f"{m} to ({moved[m, 0]:g}, {moved[m, 1]:g}), outside the domain [0, {Lx:g}] x "
+                                      f"[0, {Ly:g}] (the group keeps its shape: its first sensor goes to each "
+                                      "waypoint); move the waypoint in", key=(f"{key}.waypoints", "grid.Lx", "grid.Ly"))
+        else:
+            if g.waypoints or g.speed:
+                raise ConfigError(f"{src}: {key}.steer = 'controller' moves the group by the controller's "
+                                  "sensor_target, not by waypoints and speed: drop them, or set steer = 'path'",
+                                  key=(f"{key}.waypoints", f"{key}.speed", f"{key}.steer"))
+            if not sc.control.controller:
+                raise ConfigError(f"{src}: {key}.steer = 'controller' needs control.controller, the law that "
+                                  "returns the sensors' targets (docs/model.md §14)",
+                                  key=(f"{key}.steer", "control.controller"))
+            _positive(src, f"{key}.k_p", g.k_p, allow_zero=True)
+            _positive(src, f"{key}.k_v", g.k_v, allow_zero=True)
+            _positive(src, f"{key}.a_max", g.a_max)
 
 
 def validate(sc: Scenario) -> None:
@@ -663,6 +735,7 @@ def validate(sc: Scenario) -> None:
         for j, p in enumerate(se.points):
             _inside(s, f"sensors.points[{j}]", p, sc)
     _positive(s, "sensors.noise_std", se.noise_std, allow_zero=True)
+    _sensor_groups(s, sc)
     _finite(s, "sensors.safe_min", se.safe_min)
     _finite(s, "sensors.safe_max", se.safe_max)
     if not se.safe_min <= se.safe_max:
@@ -712,8 +785,8 @@ def validate(sc: Scenario) -> None:
         _positive(s, f"voronoi.comm_radius[{j}]", R, finite=False)
     _int_range(s, "voronoi.max_overlap", v.max_overlap, 1)
     _int_range(s, "voronoi.max_neighbours", v.max_neighbours, 1)
-    if n and se.layout == "none" and c.mode != "uncontrolled":
-        raise ConfigError(f"{s}: robots need sensors: set sensors.layout, or control.mode = 'uncontrolled'", key=("sensors.layout", "control.mode", "robots.positions", "robots.count", "robots.layout"))
+    if n and sensor_count(sc) == 0 and c.mode != "uncontrolled":
+        raise ConfigError(f"{s}: robots need sensors: set sensors.layout (or sensors.groups), or control.mode = 'uncontrolled'", key=("sensors.layout", "sensors.groups", "control.mode", "robots.positions", "robots.count", "robots.layout"))
     for i, ob in enumerate(sc.obstacles):
         k = f"obstacles.{i}"
         if not ob.waypoints:

@@ -6,7 +6,8 @@ batch with the keys of ``[control.params]`` as keyword arguments and sees the
 whole batch at once, as NumPy arrays, through an :class:`Observation`:
 
     update(self, obs) -> dict      at every control update: {"target": (B, R, 2)}
-                                   and optionally {"release": (B, R)}, held until the next update
+                                   and optionally {"release": (B, R)}, held until the next update,
+                                   and {"sensor_target": (S, 2)} for sensors it steers
     release(self, obs) -> (B, R)   optional: every control step from t_react on
     reset(self, obs)               optional: once, before the first step
 
@@ -42,7 +43,7 @@ class Observation:
     step: int
     dt: float
     domain: tuple[float, float]  # (Lx, Ly): targets must lie in [0, Lx] x [0, Ly]
-    sensor_xy: np.ndarray  # (S, 2) sensor positions (shared by the batch)
+    sensor_xy: np.ndarray  # (S, 2) sensor positions at this step (shared by the batch; moving ones move)
     readings: np.ndarray  # (B, S) this step's readings (noise included), f64
     robot_xy: np.ndarray  # (B, R, 2) robot positions
     robot_v: np.ndarray  # (B, R, 2) robot velocities
@@ -52,6 +53,7 @@ class Observation:
     active: np.ndarray  # (B,) bool: members past t_react (robots move and release)
     K_c: np.ndarray  # (B,) control.K_c of each member
     safe_band: np.ndarray  # (B, 2) sensors.safe_min, sensors.safe_max of each member
+    sensor_steered: np.ndarray  # (S,) bool: the sensors whose sensor_target update() sets (steer = "controller")
 
 
 class ControllerError(SimulationError):
@@ -141,8 +143,12 @@ class Hook:
         from .layouts import sensor_positions
 
         self.sensor_xy = np.array(sensor_positions(sc), dtype=np.float64).reshape(-1, 2)  # the batch's (BATCH_RULE)
+        self.moving = sim.shape.moving_sensors
+        from .mobile import steered
+
+        self.steered = steered(sc)
         self.held = None  # (B, R) release rates from update, until the next one
-        self.last = None  # (step, target or None, release or None): what step `step` wrote
+        self.last = None  # (step, target, release, sensor target; each or None): what step `step` wrote
         self.started = False
         self.cells = None  # (labels, Gabriel cells) as of the last update: they change only then
         self._owned = None  # what ipar.own_release holds, once this hook set it
@@ -170,11 +176,18 @@ class Hook:
             self.cells = (st.label.to_numpy()[:, :S].astype(np.int64), cells)
         labels, cells = self.cells
         return Observation(
-            t=n * self.dt, step=n, dt=self.dt, domain=self.domain, sensor_xy=self.sensor_xy.copy(),
+            t=n * self.dt, step=n, dt=self.dt, domain=self.domain,
+            sensor_xy=self._sensors(st) if self.moving else self.sensor_xy.copy(),
             readings=st.reading.to_numpy()[:, :S].astype(np.float64),
             robot_xy=st.pos.to_numpy()[:, :R], robot_v=st.vel.to_numpy()[:, :R],
             labels=labels.copy(), cells=None if cells is None else cells.copy(), due=due, active=active,
-            K_c=self.K_c.copy(), safe_band=self.band.copy())
+            K_c=self.K_c.copy(), safe_band=self.band.copy(), sensor_steered=self.steered.copy())
+
+    @staticmethod
+    def _sensors(st) -> np.ndarray:
+        from .mobile import positions
+
+        return positions(st)
 
     def _due(self, n: int) -> np.ndarray:
         """The members whose cell update is at step n: the built-in law's rule
@@ -196,7 +209,7 @@ class Hook:
             if callable(getattr(self.obj, "reset", None)):
                 obs = self.observation(st, n)
                 self._call("reset", obs, n)
-        target = release = None
+        target = release = sensors = None
         if due.any():
             obs = obs or self.observation(st, n)
             out = self._call("update", obs, n)
@@ -209,6 +222,8 @@ class Hook:
                 held = np.zeros_like(new) if self.held is None else self.held.copy()
                 held[due] = new[due]  # a member not due keeps its own until its next update
                 self.held = held
+            if "sensor_target" in out:
+                sensors = self._sensor_target(out["sensor_target"], n)
         if active.any() and (self.has_release or self.held is not None):
             if self.has_release:
                 obs = obs or self.observation(st, n)
@@ -216,8 +231,8 @@ class Hook:
             else:
                 release = self.held
             release = np.where(active[:, None], release, 0.0)
-        self.last = (n, target, release)
-        self._write(st, n, target, release)
+        self.last = (n, target, release, sensors)
+        self._write(st, n, target, release, sensors)
 
     def _call(self, what: str, obs: Observation, n: int):
         try:
@@ -260,7 +275,31 @@ class Hook:
                                       "(a robot releases neutraliser at a rate >= 0)")
         return arr
 
-    def _write(self, st, n: int, target, release) -> None:
+    def _sensor_target(self, a, n: int) -> np.ndarray:
+        """update()'s sensor_target: (S, 2), finite and inside the domain where steered."""
+        at = f"{self.name}: at t = {n * self.dt:g} s (step {n})"
+        S = len(self.steered)
+        if not self.steered.any():
+            raise ControllerError(f"{at}, update() returned a sensor_target, and no sensor group has steer = "
+                                  "'controller' ([[sensors.groups]], docs/model.md §5.1)")
+        try:
+            arr = np.asarray(a, dtype=np.float64)
+        except (TypeError, ValueError) as e:
+            raise ControllerError(f"{at}, sensor_target is not an array of numbers ({_one_line(e)})") from None
+        if arr.shape != (S, 2):
+            raise ControllerError(f"{at}, sensor_target has shape {arr.shape}; expected {(S, 2)} (sensors, x and y; "
+                                  "the rows of sensors not steered are not read)")
+        Lx, Ly = self.domain
+        for s in np.flatnonzero(self.steered):
+            x, y = arr[s]
+            if not (np.isfinite(x) and np.isfinite(y)):
+                raise ControllerError(f"{at}, sensor_target row {s} (a steered sensor) = ({x:g}, {y:g}) is not finite")
+            if not (0 <= x <= Lx and 0 <= y <= Ly):
+                raise ControllerError(f"{at}, sensor_target row {s} (a steered sensor) = ({x:g}, {y:g}) lies outside the domain "
+                                      f"[0, {Lx:g}] x [0, {Ly:g}]")
+        return arr
+
+    def _write(self, st, n: int, target, release, sensors=None) -> None:
         due = self._due(n)
         R = self.sim.shape.n_robots
         if target is not None:
@@ -273,6 +312,10 @@ class Hook:
             u[:, :R] = release
             st.release.from_numpy(u)
             self._own_release(st, True)
+        if sensors is not None:
+            from .mobile import set_targets
+
+            set_targets(st, sensors)
 
     def _own_release(self, st, on: bool) -> None:
         if self._owned != on:

@@ -92,7 +92,8 @@ def save_snapshots(path: Path, sim: Simulation, snaps: dict) -> None:
         readings=np.stack([s["readings"] for s in st]),
         obstacles=np.stack([s["obstacles"] for s in st]),
         sources=np.stack([source_positions(sc, s["t"]) for s in st]),
-        sensors=sensor_positions(sc),
+        sensors=sensor_positions(sc),  # at t = 0; with moving sensors, sensor_xy at each snapshot
+        **({"sensor_xy": np.stack([s["sensor_xy"] for s in st])} if "sensor_xy" in st[0] else {}),
         hx=sc.hx, hy=sc.hy,
     )
 

@@ -18,11 +18,11 @@ from dataclasses import dataclass, replace
 import numpy as np
 import taichi as ti
 
-from . import drivers, engine
+from . import drivers, engine, mobile
 from . import params as I
 from .config import ConfigError, Scenario
 from .fields import Group
-from .layouts import sensor_positions, sensor_stencil
+from .layouts import layout_positions, sensor_positions, sensor_stencil, sensors_move
 from .runtime import cache as runtime_cache
 from .runtime import current, on_gpu, real_dtype
 
@@ -54,6 +54,9 @@ class Shape:
     precision: str
     sensors_on_nodes: bool  # every sensor on a grid node: readings need no interpolation
     noisy: bool  # some member has sensor noise
+    moving_sensors: bool = False  # some sensor group moves (taichi_mas/mobile.py)
+    n_sensor_groups: int = 0
+    max_sensor_wp: int = 1  # the longest group path: its start and waypoints
 
 
 # Fields are compiled into kernels, so a new set of fields means new
@@ -73,6 +76,7 @@ class State:
         B = sh.B
         one = lambda n: max(n, 1)  # noqa: E731  (Taichi fields need non-zero sizes)
         ns, nr = one(sh.n_sensors), one(sh.n_robots)
+        nm, ng = (ns, one(sh.n_sensor_groups)) if sh.moving_sensors else (1, 1)
         mo = sh.max_overlap if sh.gabriel else 1
         mn = sh.max_neighbours if sh.gabriel else 1
         n_blocks = max(1, math.ceil(sh.n_sensors / SENSOR_BLOCK))
@@ -93,6 +97,15 @@ class State:
             "sensor_q": ("f64", (ns, 2)),
             "sensor_ij": ("i32", (ns, 2)),
             "sensor_t": ("f64", (ns, 2)),
+            # moving sensors (mobile.py), one element each where none moves
+            "sensor_group": ("i32", (nm,)),
+            "sensor_home": ("f64", (nm, 2)),
+            "sensor_v": ("f64", (nm, 2)),
+            "sensor_goal": ("f64", (nm, 2)),
+            "sensor_wp": ("f64", (1, ng, one(sh.max_sensor_wp), 2)),
+            "sensor_nwp": ("i32", (1, ng)),
+            "sensor_par": ("f64", (ng, 4)),
+            "sensor_steer": ("i32", (ng,)),
             "reading": ("real", (B, ns)),
             "label": ("i32", (B, ns)),
             "pos": ("f64", (B, nr, 2)),
@@ -140,6 +153,7 @@ class State:
         self.n_sources, self.n_obstacles = sh.n_sources, sh.n_obstacles
         self.gabriel = sh.gabriel
         self.sensors_on_nodes = sh.sensors_on_nodes
+        self.moving_sensors = sh.moving_sensors
         self.noisy = sh.noisy
         self.max_overlap, self.max_neighbours = sh.max_overlap, sh.max_neighbours
         self.block = SENSOR_BLOCK
@@ -170,7 +184,13 @@ BATCH_RULE = {
     "time.T": lambda s: s.time.T,
     "substeps (time.substeps, or k, dt and the grid through the stability bound)": lambda s: s.substeps,
     "control.period": lambda s: s.control.period,
-    "the sensor layout (sensors.*)": lambda s: hashlib.sha1(sensor_positions(s).tobytes()).hexdigest(),
+    "the sensor layout (sensors.*)": lambda s: hashlib.sha1(sensor_positions(s).tobytes() + json.dumps(
+        [(g.steer, g.waypoints, g.speed, g.k_p, g.k_v, g.a_max) for g in s.sensors.groups]).encode()).hexdigest(),
+    # moving sensors are re-sorted for the cell update when every member updates (binning.update_cells)
+    "robots.t_react, where sensors move": lambda s: s.robots.t_react if sensors_move(s) else None,
+    # a steered sensor goes where its own member's controller says: one member a batch
+    "nothing, where a controller steers sensors (each such member runs alone)":
+        lambda s: id(s) if any(g.steer == "controller" for g in s.sensors.groups) else None,
     "the robot count": lambda s: s.n_robots,
     "voronoi.model": lambda s: s.voronoi.model,
     "voronoi.max_overlap": lambda s: s.voronoi.max_overlap,
@@ -212,8 +232,8 @@ def batch_shape(scenarios: list[Scenario], chunk_rows: int) -> Shape:
         max_overlap=min(base.voronoi.max_overlap, max(base.n_robots, 1)),
         max_neighbours=min(base.voronoi.max_neighbours, max(base.n_robots - 1, 1)),
         chunk_rows=chunk_rows, precision=current().precision,
-        sensors_on_nodes=bool(np.all(sensor_stencil(base, sensor_positions(base))[1] == 0.0)),
-        noisy=any(s.sensors.noise_std > 0 for s in scenarios))
+        sensors_on_nodes=not sensors_move(base) and bool(np.all(sensor_stencil(base, sensor_positions(base))[1] == 0.0)),
+        noisy=any(s.sensors.noise_std > 0 for s in scenarios), **mobile.shape_of(base))
 
 
 def load_initial_file(sc: Scenario) -> np.ndarray:
@@ -245,6 +265,13 @@ def engine_for(sc: Scenario, name: str | None = None) -> str:
     launch-bound), else the parallel one."""
     name = name or sc.run.engine
     gpu_arch = on_gpu()
+    if sensors_move(sc) and not sc.control.controller and name in ("auto", "fused"):
+        if name == "fused":
+            raise ConfigError(f"{sc.source_file or sc.name}: run.engine = 'fused' runs each member's steps apart, "
+                              "and moving sensors (sensors.groups) are shared by the batch and move once a step "
+                              "for all of it; use run.engine = 'auto' (the parallel driver on a CPU, the GPU "
+                              "driver on a GPU)", key=("run.engine", "sensors.groups"))
+        name = "gpu" if gpu_arch else "parallel"
     if sc.control.controller and name in ("auto", "fused"):
         if name == "fused":
             raise ConfigError(f"{sc.source_file or sc.name}: run.engine = 'fused' runs whole steps in one kernel "
@@ -356,6 +383,10 @@ class Simulation:
             qq[:len(q)] = q
             ij[:len(q)], tt[:len(q)] = sensor_stencil(self.scenarios[0], q)
         engine.upload(st, *(t.a for t in tables.values()), src_wp, src_nwp, ob_wp, ob_nwp, qq, ij, tt, pos, comm)
+        if sh.moving_sensors:
+            n_first = len(layout_positions(self.scenarios[0]))
+            g = mobile.tables(self.scenarios[0], n_first, ns, max(sh.n_sensor_groups, 1), sh.max_sensor_wp)
+            mobile.upload(st, g["home"], g["group"], g["wp"], g["nwp"], g["par"], g["steer"], n_first)
         none = np.zeros((1, 1))
         for b, sc in enumerate(self.scenarios):
             ini = sc.initial

@@ -178,9 +178,10 @@ def capture(sim, b: int = 0) -> dict:
     """The state of member b now, as NumPy arrays (a copy; never on the hot path)."""
     rob = sim.robots()
     from .layouts import obstacle_positions
+    from .mobile import positions
 
     sc = sim.scenarios[b]
-    return {
+    out = {
         "t": sim.t,
         "rho": sim.field(b, dtype=None),  # in the run's precision: an f32 run's snapshot is half the size
         "pos": rob["pos"][b].copy(),
@@ -191,6 +192,9 @@ def capture(sim, b: int = 0) -> dict:
         "readings": sim.readings()[b].copy(),
         "obstacles": obstacle_positions(sc, sim.t),
     }
+    if sim.st.moving_sensors:
+        out["sensor_xy"] = positions(sim.st)  # where they are now
+    return out
 
 
 SHORT_RUN_NODE_UPDATES = 1e9  # about a second of stepping: below it the bar moves in 5 % steps

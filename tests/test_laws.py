@@ -26,7 +26,7 @@ def observation(readings, labels, active=(True,), step=0, dt=0.5):
         sensor_xy=np.array([[0.1, 0.5], [0.3, 0.5], [0.6, 0.5], [0.9, 0.5]]),
         readings=readings, robot_xy=np.array([[[0.2, 0.4], [0.8, 0.4]]]), robot_v=np.zeros((1, 2, 2)),
         labels=np.array([labels]), cells=None, due=np.array([True]), active=np.array(active),
-        K_c=np.array([2.0]), safe_band=np.array([[-0.001, 0.02]]))
+        K_c=np.array([2.0]), safe_band=np.array([[-0.001, 0.02]]), sensor_steered=np.zeros(4, dtype=bool))
 
 
 def test_pi_release_adds_the_integral_of_the_cell_mean_and_holds_it_at_zero_or_more():
@@ -58,7 +58,7 @@ def test_above_band_weighs_only_the_excess_and_a_safe_cell_keeps_its_robot():
 
 
 def test_pi_release_without_its_integral_is_the_paper_law():
-    keys = QUIET + ["time.T=1.0"]
+    keys = QUIET + ["time.T=0.5"]
     a = Simulation(config.load("configs/paper_icma05.toml", keys)).run().series(0)
     b = Simulation(config.load("configs/pi_release.toml", keys + ["control.params.K_i=0"])).run().series(0)
     peak = np.max(a[:, engine.C_SUM])

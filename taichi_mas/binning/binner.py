@@ -173,6 +173,8 @@ def update_cells(st, n: int) -> None:
         return
     bn = binner(st)
     if bn.due_any(st, n):
+        if st.moving_sensors:  # tiles and sensor order for where the sensors are now (every member is due:
+            bn.refresh(st)     # simulation.BATCH_RULE gives a batch with moving sensors one t_react)
         lloyd_step(st, n)
     cell_sums(st, bn, bn.cs)
 

@@ -9,12 +9,13 @@ use it. The order of a step (docs/model.md §11):
 3. the release rates and the row of step n (:func:`engine.record_parallel`);
 4. the field's substeps with sources and actuators (:func:`stencil.advance_field`);
 5. the step's terms into the ledger (:func:`engine.close_step_parallel`);
-6. the robots and obstacles (:func:`engine.robots_parallel`).
+6. the robots and obstacles (:func:`engine.robots_parallel`), and moving
+   sensors (:func:`mobile.move`).
 """
 
 from __future__ import annotations
 
-from .. import binning, engine, stencil
+from .. import binning, engine, mobile, stencil
 
 
 class ParallelDriver:
@@ -43,6 +44,8 @@ class ParallelDriver:
         self.record(st, -1, parity, 0)
         self.warm_field(st, parity)
         self.move_robots(st, -1, 0)
+        if st.moving_sensors:
+            mobile.move(st, -1, 1)  # dry: compiles, moves nothing
 
     def advance(self, n0: int, n_steps: int, parity: int, observe_last: bool) -> None:
         sim = self.sim
@@ -61,6 +64,8 @@ class ParallelDriver:
             self.advance_field(st, p, n * dt, s, dt / s)
             self.close_step(st)
             self.move_robots(st, n, k)
+            if st.moving_sensors:
+                mobile.move(st, n, 0)
 
     def observe(self, n: int, parity: int) -> None:
         self.advance(n, 0, parity, True)

@@ -5,7 +5,8 @@ Python loop over steps and robots, built from the twins of
 :mod:`.field` and :mod:`.network`; it shares with the engine only the
 set-up geometry of :mod:`taichi_mas.layouts`. It serves twice: as the
 baseline of `taichi-mas bench` (the paper scenario) and as an independent
-end-to-end check of the kernels in the tests. Exact cells only; no noise.
+end-to-end check of the kernels in the tests. Exact cells only; no noise;
+moving sensors on paths (docs/model.md §5.1), not steered ones.
 """
 
 from __future__ import annotations
@@ -14,7 +15,7 @@ import math
 
 import numpy as np
 
-from ..layouts import path_position, sensor_positions
+from ..layouts import path_group_positions, path_position, sensor_positions
 from .field import geometry, initial_field, step_field, trapezoid_mass
 from .network import bilinear_stencil, read_bilinear, repulsive_force
 
@@ -36,8 +37,12 @@ def run(sc) -> dict:
     count = np.zeros(n_r)
     mode = sc.control.mode
     out = {key: [] for key in ("t", "mass", "sensor_sum", "safe_fraction", "pos", "release")}
+    moving = bool(sc.sensors.groups)
     for n in range(sc.n_steps + 1):
         t = n * dt
+        if moving:  # where the groups' paths have taken the sensors by t
+            q = path_group_positions(sc, t)
+            stencil = bilinear_stencil(sc, q)
         r = read_bilinear(rho, stencil)
         active = n >= sc.react_step
         if n_r and active and n % sc.period_steps == 0:

@@ -23,7 +23,7 @@ from pathlib import Path
 
 import numpy as np
 
-from .. import engine
+from .. import engine, mobile
 from ..config import ConfigError
 from ..layouts import obstacle_positions, source_positions
 from ..trackers import Tracker
@@ -239,7 +239,7 @@ class FrameRecorder(Tracker):
         t = sim.t
         frame = raster.Frame(t=t, pos=st.pos.to_numpy()[0, :self.n_robots].copy(),
                              obstacles=obstacle_positions(self.sc, t), sources=source_positions(self.sc, t),
-                             step=sim.n)
+                             step=sim.n, sensors=mobile.positions(st) if st.moving_sensors else None)
         view = self.rnd.view.to_numpy()
         if self.norm is None:
             self.max_abs = max(self.max_abs, self.rnd.view_max_abs())

@@ -59,7 +59,7 @@ class RunFiles:
             return None
         data = {key: self.snaps[key][k] for key in ("t", "rho", "pos", "obstacles", "sources", "readings",
                                                      "labels", "centroid") if key in self.snaps}
-        data["sensors"] = self.snaps["sensors"]
+        data["sensors"] = self.snaps["sensor_xy"][k] if "sensor_xy" in self.snaps else self.snaps["sensors"]
         data["trails"] = self.trails(ts[k])
         return data
 
@@ -212,11 +212,15 @@ def fig_layout(run: RunFiles, path: Path) -> Path:
     sc = run.sc
     fig = _figure(5.6, 5.4)
     ax = fig.add_axes([0.12, 0.1, 0.84, 0.8])
-    from ..layouts import obstacle_positions, sensor_positions, source_positions
+    from ..layouts import group_points, obstacle_positions, sensor_positions, source_positions
 
     q = sensor_positions(sc)
     if len(q):
         ax.plot(q[:, 0], q[:, 1], ".", ms=2.5, color="0.35", zorder=1, label=f"sensors ({len(q)})")
+    for g in sc.sensors.groups:  # a moving group: its first sensor's path
+        if g.steer == "path" and g.waypoints:
+            w = np.vstack([group_points(g)[:1], np.asarray(g.waypoints, dtype=np.float64).reshape(-1, 2)])
+            ax.plot(w[:, 0], w[:, 1], ":", color="0.35", lw=1.2, zorder=1)
     _obstacle_paths(ax, sc)
     ob = obstacle_positions(sc, 0.0)
     from matplotlib.patches import Circle
@@ -371,11 +375,11 @@ def fig_voronoi(run: RunFiles, path: Path) -> Path | None:
     if not shots:
         return None
     fig = _figure(7.6, 7.6)
-    q = run.snaps["sensors"]
     light = np.vstack([0.55 + 0.45 * (cm.robot_colour(r) / 255.0) for r in range(sc.n_robots)])
     for k, (t, s) in enumerate(shots):
         ax = fig.add_subplot(2, 2, k + 1)
         lab = np.asarray(s["labels"]).reshape(-1)
+        q = s["sensors"]  # where they were at t (moving sensors: their cells are the last update's)
         if len(q) and len(lab) == len(q):
             ok = (lab >= 0) & (lab < sc.n_robots)
             ax.scatter(q[ok, 0], q[ok, 1], s=3.5, c=light[lab[ok]], linewidths=0, zorder=1)

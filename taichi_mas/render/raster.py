@@ -96,6 +96,7 @@ class Frame:
     sensor_sum: float | None = None  # the header numbers: those of the series row of this step
     safe_fraction: float | None = None
     step: int = 0  # control step n of t = n dt
+    sensors: np.ndarray | None = None  # (n_sensors, 2) where moving sensors are now; None: the scene's
 
 
 class Renderer:
@@ -300,7 +301,7 @@ class Renderer:
         discs, segs = [], []
         for x0, y0, x1, y1, kind in scene.boundary_lines:  # a coloured edge over the nodes a segment holds
             segs.append(np.array([[x0, y0, x1, y1, 4.5 * ui, self._colour(cm.INK[kind]), L_EDGE, 0]]))
-        q = scene.sensors
+        q = scene.sensors if frame.sensors is None else frame.sensors
         # sensors only where they stay apart on screen
         if len(q) and s * math.sqrt(scene.Lx * scene.Ly / len(q)) >= 4.0:
             c = self._colour(cm.INK["sensor"])

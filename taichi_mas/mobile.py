@@ -1,0 +1,158 @@
+"""Sensors that move (docs/model.md §5.1).
+
+A group of sensors (config ``[[sensors.groups]]``) either follows a waypoint
+path, keeping its shape (its first sensor goes to each waypoint in turn at
+``speed``, the others keep their offsets from it), or is steered: each sensor
+a unit-mass double integrator under the robots' PD law toward the
+``sensor_target`` a controller returns (docs/model.md §14). The layout's own
+sensors stay put.
+
+A batch shares one set of sensors (simulation.BATCH_RULE), so they move once
+per step for the whole batch, in item 6 of the step with the robots
+(docs/model.md §11): the positions of step n+1 are ready before its
+readings. Each moved sensor's bilinear stencil is computed again there, by
+the rule of layouts.sensor_stencil.
+"""
+
+
+import numpy as np
+import taichi as ti
+
+from . import motion
+from .layouts import group_points, sensors_move
+from .motion import vec2
+
+# st.sensor_groups' columns: speed, then k_p, k_v, a_max of a steered group
+G_SPEED, G_KP, G_KV, G_AMAX = range(4)
+SNAP = 1e-9  # layouts.sensor_stencil: within this fraction of a spacing, a sensor reads the node
+
+
+def shape_of(sc) -> dict:
+    """The Shape entries of a batch's moving sensors (all 0 / False when none move)."""
+    if not sensors_move(sc):
+        return dict(moving_sensors=False, n_sensor_groups=0, max_sensor_wp=1)
+    groups = sc.sensors.groups
+    return dict(moving_sensors=True, n_sensor_groups=len(groups),
+                max_sensor_wp=max(1 + len(g.waypoints) for g in groups))
+
+
+def tables(sc, n_first: int, ns: int, G: int, M: int) -> dict:
+    """The arrays upload() takes: each sensor's group (-1: the layout's) and
+    start, each group's path (its first sensor's start, then its waypoints)
+    and constants; n_first: the layout's sensor count."""
+    home = np.zeros((ns, 2))
+    group = np.full(ns, -1, dtype=np.int32)
+    wp = np.zeros((1, G, M, 2))
+    nwp = np.ones((1, G), dtype=np.int32)
+    par = np.zeros((G, 4))
+    steer = np.zeros(G, dtype=np.int32)
+    s = n_first
+    for k, g in enumerate(sc.sensors.groups):
+        pts = group_points(g)
+        home[s:s + len(pts)] = pts
+        group[s:s + len(pts)] = k
+        s += len(pts)
+        path = [pts[0], *g.waypoints]
+        wp[0, k, :len(path)] = path
+        nwp[0, k] = len(path)
+        par[k] = (g.speed, g.k_p, g.k_v, g.a_max)
+        steer[k] = int(g.steer == "controller")
+    return dict(home=home, group=group, wp=wp, nwp=nwp, par=par, steer=steer)
+
+
+@ti.kernel
+def upload(st: ti.template(), home: ti.types.ndarray(), group: ti.types.ndarray(), wp: ti.types.ndarray(),
+           nwp: ti.types.ndarray(), par: ti.types.ndarray(), steer: ti.types.ndarray(), n_first: ti.i32):
+    """The groups' tables; every moving sensor at rest, its target its start.
+    The layout's sensors (those below n_first) keep st.sensor_home unread."""
+    for s in range(st.n_sensors):
+        st.sensor_group[s] = group[s]
+        for a in ti.static(range(2)):
+            st.sensor_home[s, a] = home[s, a]
+            st.sensor_goal[s, a] = home[s, a]
+            st.sensor_v[s, a] = 0.0
+    for k, m, a in ti.ndrange(st.sensor_wp.shape[1], st.sensor_wp.shape[2], 2):
+        st.sensor_wp[0, k, m, a] = wp[0, k, m, a]
+    for k in range(st.sensor_wp.shape[1]):
+        st.sensor_nwp[0, k] = nwp[0, k]
+        st.sensor_steer[k] = steer[k]
+        for c in ti.static(range(4)):
+            st.sensor_par[k, c] = par[k, c]
+
+
+@ti.func
+def stencil(st: ti.template(), s, q):
+    """Sensor s's base node and fractions at q: layouts.sensor_stencil's
+    rule, the same floating-point steps (member 0's spacing, as set-up uses
+    the batch's first scenario)."""
+    fx = q[0] / st.par[0].hx
+    fy = q[1] / st.par[0].hy
+    i0 = ti.min(ti.max(ti.cast(ti.floor(fx + SNAP), ti.i32), 0), st.nx - 2)
+    j0 = ti.min(ti.max(ti.cast(ti.floor(fy + SNAP), ti.i32), 0), st.ny - 2)
+    tx = ti.min(ti.max(fx - ti.cast(i0, ti.f64), 0.0), 1.0)
+    ty = ti.min(ti.max(fy - ti.cast(j0, ti.f64), 0.0), 1.0)
+    if ti.abs(tx) < SNAP:
+        tx = 0.0
+    if ti.abs(ty) < SNAP:
+        ty = 0.0
+    if ti.abs(tx - 1.0) < SNAP:
+        tx = 1.0
+    if ti.abs(ty - 1.0) < SNAP:
+        ty = 1.0
+    st.sensor_ij[s, 0] = i0
+    st.sensor_ij[s, 1] = j0
+    st.sensor_t[s, 0] = tx
+    st.sensor_t[s, 1] = ty
+
+
+@ti.kernel
+def move(st: ti.template(), n: ti.i32, dry: ti.i32):
+    """Every moving sensor from step n to step n+1 (dry: compute, store
+    nothing; the warm-up compiles with it). A path group's sensor is at its
+    start plus the displacement of the group's path at t_{n+1}; a steered
+    one takes the robots' step (motion.saturate, motion.integrate)."""
+    dt = st.par[0].dt
+    t = (n + 1) * dt
+    for s in range(st.n_sensors):
+        g = st.sensor_group[s]
+        if g >= 0:
+            q = vec2(st.sensor_q[s, 0], st.sensor_q[s, 1])
+            q_new = q
+            v_new = vec2(st.sensor_v[s, 0], st.sensor_v[s, 1])
+            if st.sensor_steer[g] == 0:
+                p, _ = motion.path_state(st.sensor_wp, st.sensor_nwp, st.sensor_par[g, G_SPEED], 0, g, t)
+                start = vec2(st.sensor_wp[0, g, 0, 0], st.sensor_wp[0, g, 0, 1])
+                q_new = vec2(st.sensor_home[s, 0], st.sensor_home[s, 1]) + (p - start)
+            else:
+                goal = vec2(st.sensor_goal[s, 0], st.sensor_goal[s, 1])
+                f = -st.sensor_par[g, G_KP] * (q - goal) - st.sensor_par[g, G_KV] * v_new
+                f = motion.saturate(f, st.sensor_par[g, G_AMAX])
+                q_new, v_new = motion.integrate(q, v_new, f, dt, st.par[0].lx, st.par[0].ly)
+            if dry == 0:
+                st.sensor_v[s, 0] = v_new[0]
+                st.sensor_v[s, 1] = v_new[1]
+                if q_new[0] != q[0] or q_new[1] != q[1]:  # a sensor at rest keeps its stencil as set up
+                    st.sensor_q[s, 0] = q_new[0]
+                    st.sensor_q[s, 1] = q_new[1]
+                    stencil(st, s, q_new)
+
+
+def set_targets(st, target: np.ndarray) -> None:
+    """The steered sensors' targets, (S, 2) (the other rows are not read)."""
+    full = np.zeros(st.sensor_goal.shape)
+    full[:len(target)] = target
+    st.sensor_goal.from_numpy(full)
+
+
+def positions(st) -> np.ndarray:
+    """(S, 2) where the sensors are now."""
+    return st.sensor_q.to_numpy()[:st.n_sensors].astype(np.float64)
+
+
+def steered(sc) -> np.ndarray:
+    """(S,) bool: the sensors a controller steers."""
+    from .layouts import layout_positions
+
+    out = [np.zeros(len(layout_positions(sc)), dtype=bool)]
+    out += [np.full(len(group_points(g)), g.steer == "controller") for g in sc.sensors.groups]
+    return np.concatenate(out)

@@ -123,8 +123,11 @@ def measure_moving_sensors(quick: bool) -> dict:
     h = 1.0 / (side - 1)
     last = (side - 1) // 4 * 4 * h  # the last node of a stride-4 row
     n = (side - 1) // 4 + 1
+    # back and forth by 3 spacings at 100 spacings a second: 8 legs of 4.2 spacings outlast the 10 timed periods
+    # (10.2 spacings at dt = 0.001), so every sensor moves at every timed step
+    legs = ", ".join([f"[{3 * h!r}, {3 * h!r}], [0.0, 0.0]"] * 4)
     group = ["sensors.layout=none", f"sensors.groups=[{{nx={n}, ny={n}, x_range=[0.0, {last!r}], "
-             f"y_range=[0.0, {last!r}], waypoints=[[{3 * h!r}, {3 * h!r}]], speed={h / 0.01!r}}}]"]
+             f"y_range=[0.0, {last!r}], waypoints=[{legs}], speed={h / 0.01!r}}}]"]
     out = {"row": "moving_sensors", "nodes": side * side}
     for label, extra in (("static", []), ("moving", group)):
         sc = config.load(config_path("large_4096.toml"), keys + extra)

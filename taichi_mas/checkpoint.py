@@ -59,16 +59,11 @@ def config_digest(config: dict) -> str:
 
 # --- the fields ------------------------------------------------------------------------------
 
-def _fields_of(obj, prefix: str, structs: bool = False) -> dict:
-    """name -> Taichi field, for the plain fields among obj's attributes;
-    with structs, each member of its struct fields too."""
+def _fields_of(obj, prefix: str) -> dict:
+    """name -> Taichi field, for the plain (non-struct) fields among obj's attributes."""
     out = {}
     for k, v in sorted(vars(obj).items()):
-        if isinstance(v, ti.StructField):
-            if structs:
-                for m, f in sorted(v.field_dict.items()):
-                    out[f"{prefix}{k}.{m}"] = f
-        elif isinstance(v, ti.Field):
+        if isinstance(v, ti.Field) and not isinstance(v, ti.StructField):
             out[f"{prefix}{k}"] = v
     return out
 
@@ -83,8 +78,7 @@ def state_fields(sim) -> dict:
     out = _fields_of(st, "st.")
     if sim.engine == "parallel" and st.n_robots and st.n_sensors:
         bn = binning.binner(st)
-        # with the tile grid (bn.geo, bn.grid): moving sensors change it at each update
-        out.update(_fields_of(bn, "bn.", structs=True))
+        out.update(_fields_of(bn, "bn."))
         out.update(_fields_of(bn.cs, "cs."))
     if sim.engine == "gpu":
         gf = gpu.fields_for(st)

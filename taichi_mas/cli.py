@@ -317,13 +317,14 @@ def _dispatch(args) -> int:
             print(p)
         return 0
     if args.cmd == "compare":
-        from .render.compare import compare
+        from .render.compare import compare, load_runs
 
         try:
-            paths = compare([Path(d) for d in args.dirs], Path(args.out))
+            runs = load_runs([Path(d) for d in args.dirs])
         except (FileNotFoundError, ValueError) as e:
             print(f"error: {e}", file=sys.stderr)
             return 2
+        paths = compare(runs, prepare_out(args.out))  # the folder checked (OutputError: one line) once the runs are
         for p in paths:
             print(p)
         print((Path(args.out) / "compare.md").read_text(), end="")

@@ -606,10 +606,21 @@ def _sensor_groups(src, sc: Scenario) -> None:
             if g.nx < 1 or g.ny < 1:
                 raise ConfigError(f"{src}: {key} needs its sensors: points = [[x, y], ...], or a mesh nx, ny >= 1 "
                                   "with x_range, y_range", key=(f"{key}.points", f"{key}.nx", f"{key}.ny"))
+            for a, n, r in (("x", g.nx, g.x_range), ("y", g.ny, g.y_range)):
+                if len(r) != 2 or n > 1 and not r[0] < r[1]:
+                    raise ConfigError(f"{src}: {key}.{a}_range = {list(r)} must be [first, last] with first < last "
+                                      f"for {key}.n{a} = {n} points (the mesh's first and last {a})",
+                                      key=(f"{key}.{a}_range", f"{key}.n{a}"))
         for j, p in enumerate(group_points(g)):
             _inside(src, f"{key}.points[{j}]" if g.points else f"{key} (mesh point {j})", p, sc,
                     (f"{key}.points",) if g.points else (f"{key}.x_range", f"{key}.y_range"))
         if g.steer == "path":
+            set_gains = [a for a, v in (("k_p", g.k_p), ("k_v", g.k_v), ("a_max", g.a_max))
+                         if v != getattr(SensorGroup, a)]
+            if set_gains:
+                raise ConfigError(f"{src}: {key} sets {', '.join(set_gains)}, which steer a group with steer = "
+                                  "'controller'; a path group moves at its speed: drop them, or set steer = "
+                                  "'controller'", key=tuple(f"{key}.{a}" for a in set_gains) + (f"{key}.steer",))
             _positive(src, f"{key}.speed", g.speed, allow_zero=True)
             pts = group_points(g)
             anchor = pts[0]

@@ -47,7 +47,8 @@ class Observation:
     readings: np.ndarray  # (B, S) this step's readings (noise included), f64
     robot_xy: np.ndarray  # (B, R, 2) robot positions
     robot_v: np.ndarray  # (B, R, 2) robot velocities
-    labels: np.ndarray  # (B, S) int: each sensor's exact Voronoi cell (nearest robot) as of the last update
+    labels: np.ndarray  # (B, S) int: each sensor's exact Voronoi cell (nearest robot) as of the last update;
+    # -1 before the member's first update (no sensor is in a cell yet: the built-in law releases nothing then)
     cells: np.ndarray | None  # Gabriel cells only: (B, S, max_overlap) robots whose cell holds the sensor, -1 after
     due: np.ndarray  # (B,) bool: members whose control update is at this step
     active: np.ndarray  # (B,) bool: members past t_react (robots move and release)
@@ -151,6 +152,7 @@ class Hook:
         self.last = None  # (step, target, release, sensor target; each or None): what step `step` wrote
         self.started = False
         self.cells = None  # (labels, Gabriel cells) as of the last update: they change only then
+        self.updated = np.zeros(len(scs), dtype=bool)  # members that have had a cell update
         self._owned = None  # what ipar.own_release holds, once this hook set it
 
     def restart(self) -> None:
@@ -159,6 +161,7 @@ class Hook:
             self.obj = build(self.sim.scenarios[0])
             self.has_release = callable(getattr(self.obj, "release", None))
         self.held = self.last = self.cells = None
+        self.updated = np.zeros_like(self.updated)
         self.started = False
         self._owned = None  # the upload set ipar.own_release back to 0
 
@@ -168,12 +171,16 @@ class Hook:
         S, R = sim.shape.n_sensors, sim.shape.n_robots
         due, active = self._due(n), n >= self.react
         if self.cells is None or due.any():  # read back only where an update may have changed them
+            self.updated |= due
             cells = None
             if sim.shape.gabriel:
                 member = st.member.to_numpy()[:, :S]
                 count = st.n_member.to_numpy()[:, :S]
                 cells = np.where(np.arange(member.shape[2])[None, None, :] < count[:, :, None], member, -1)
-            self.cells = (st.label.to_numpy()[:, :S].astype(np.int64), cells)
+                cells[~self.updated] = -1
+            labels = st.label.to_numpy()[:, :S].astype(np.int64)
+            labels[~self.updated] = -1  # the kernels' lists hold no sensor before a member's first update
+            self.cells = (labels, cells)
         labels, cells = self.cells
         return Observation(
             t=n * self.dt, step=n, dt=self.dt, domain=self.domain,
@@ -330,7 +337,8 @@ class Hook:
         controller object is pickled whole (a controller that cannot be
         pickled cannot be checkpointed, and the save says so)."""
         try:
-            return pickle.dumps({"obj": self.obj, "held": self.held, "last": self.last, "started": self.started})
+            return pickle.dumps({"obj": self.obj, "held": self.held, "last": self.last, "started": self.started,
+                                 "updated": self.updated})
         except Exception as e:
             raise ControllerError(f"{self.name} cannot be saved in a checkpoint: pickling it raised "
                                   f"{type(e).__name__}: {_one_line(e)}; make its state picklable, or set "
@@ -346,6 +354,7 @@ class Hook:
                                   f"{_one_line(e)}); is its file where it was? Else run the config again "
                                   "without --resume") from None
         self.obj, self.held, self.last, self.started = d["obj"], d["held"], d["last"], d["started"]
+        self.updated = d["updated"]
         self.has_release = callable(getattr(self.obj, "release", None))
         self.cells = None  # read back from the restored fields at the next call
         self._owned = None

@@ -8,6 +8,8 @@ reproduces the built-in run (tests/test_controllers.py).
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 
 MASS_EPS = 1e-12  # a cell of less density mass has no centroid: the robot's own position (cells.MASS_EPS)
@@ -20,10 +22,10 @@ def cell_index(obs) -> tuple[np.ndarray, np.ndarray]:
     B, S = obs.readings.shape
     R = obs.robot_xy.shape[1]
     if obs.cells is None:
-        cell = obs.labels
+        held = obs.labels >= 0  # -1: before the member's first cell update, a sensor is in no cell
         sensor = np.broadcast_to(np.arange(S), (B, S))
         member = np.broadcast_to(np.arange(B)[:, None], (B, S))
-        return (cell + member * R).ravel(), (sensor + member * S).ravel()
+        return (obs.labels + member * R)[held], (sensor + member * S)[held]
     held = obs.cells >= 0
     member = np.broadcast_to(np.arange(B)[:, None, None], obs.cells.shape)
     sensor = np.broadcast_to(np.arange(S)[None, :, None], obs.cells.shape)
@@ -77,12 +79,12 @@ class PIRelease:
     proportional law, K_c = control.K_c) and I_i its running integral over
     the steps from t_react on, held at >= 0 so that a cell that went
     negative (overdosed) does not bank a debt that would hold the release
-    at 0 long after (conditional integration, the usual anti-windup).
+    at 0 long after (the integrator clamped at 0, a simple anti-windup).
     K_i [mass/s per unit concentration and second] is [control.params] K_i."""
 
     def __init__(self, K_i: float):
-        if not K_i >= 0:
-            raise ValueError(f"K_i = {K_i!r} must be a number >= 0")
+        if isinstance(K_i, bool) or not isinstance(K_i, (int, float)) or not math.isfinite(K_i) or K_i < 0:
+            raise ValueError(f"K_i = {K_i!r} must be a finite number >= 0")
         self.K_i = float(K_i)
         self.integral = None  # (B, R)
 

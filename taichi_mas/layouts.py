@@ -50,7 +50,7 @@ def sensors_move(sc) -> bool:
 
 def path_group_positions(sc, t: float) -> np.ndarray:
     """The sensors at time t where every group follows a path (the kernels'
-    engine.move_sensors, for figures and checks; not used when stepping)."""
+    mobile.move, for figures and checks; not used when stepping)."""
     out = [layout_positions(sc)]
     for g in sc.sensors.groups:
         if g.steer != "path":

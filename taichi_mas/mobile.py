@@ -22,7 +22,7 @@ from . import motion
 from .layouts import group_points, sensors_move
 from .motion import vec2
 
-# st.sensor_groups' columns: speed, then k_p, k_v, a_max of a steered group
+# st.sensor_par's columns: speed, then k_p, k_v, a_max of a steered group
 G_SPEED, G_KP, G_KV, G_AMAX = range(4)
 SNAP = 1e-9  # layouts.sensor_stencil: within this fraction of a spacing, a sensor reads the node
 
@@ -85,19 +85,20 @@ def stencil(st: ti.template(), s, q):
     """Sensor s's base node and fractions at q: layouts.sensor_stencil's
     rule, the same floating-point steps (member 0's spacing, as set-up uses
     the batch's first scenario)."""
+    snap = ti.f64(SNAP)  # not the run's float type: an f32 run would round 1e-9 to 9.99999972e-10
     fx = q[0] / st.par[0].hx
     fy = q[1] / st.par[0].hy
-    i0 = ti.min(ti.max(ti.cast(ti.floor(fx + SNAP), ti.i32), 0), st.nx - 2)
-    j0 = ti.min(ti.max(ti.cast(ti.floor(fy + SNAP), ti.i32), 0), st.ny - 2)
+    i0 = ti.min(ti.max(ti.cast(ti.floor(fx + snap), ti.i32), 0), st.nx - 2)
+    j0 = ti.min(ti.max(ti.cast(ti.floor(fy + snap), ti.i32), 0), st.ny - 2)
     tx = ti.min(ti.max(fx - ti.cast(i0, ti.f64), 0.0), 1.0)
     ty = ti.min(ti.max(fy - ti.cast(j0, ti.f64), 0.0), 1.0)
-    if ti.abs(tx) < SNAP:
+    if ti.abs(tx) < snap:
         tx = 0.0
-    if ti.abs(ty) < SNAP:
+    if ti.abs(ty) < snap:
         ty = 0.0
-    if ti.abs(tx - 1.0) < SNAP:
+    if ti.abs(tx - 1.0) < snap:
         tx = 1.0
-    if ti.abs(ty - 1.0) < SNAP:
+    if ti.abs(ty - 1.0) < snap:
         ty = 1.0
     st.sensor_ij[s, 0] = i0
     st.sensor_ij[s, 1] = j0

@@ -189,7 +189,7 @@ BATCH_RULE = {
     # moving sensors are re-sorted for the cell update when every member updates (binning.update_cells)
     "robots.t_react, where sensors move": lambda s: s.robots.t_react if sensors_move(s) else None,
     # a steered sensor goes where its own member's controller says: one member a batch
-    "nothing, where a controller steers sensors (each such member runs alone)":
+    "the very scenario, where a controller steers sensors (each such member runs alone)":
         lambda s: id(s) if any(g.steer == "controller" for g in s.sensors.groups) else None,
     "the robot count": lambda s: s.n_robots,
     "voronoi.model": lambda s: s.voronoi.model,

@@ -48,6 +48,16 @@ def test_the_gpu_driver_calls_the_controller_too():
     close_to_builtin(["time.T=1.0"], driver="gpu")
 
 
+def test_before_its_first_update_a_sensor_is_in_no_cell():
+    # t_react = 0.25 s is no multiple of the period (0.1 s): the robots are
+    # active from step 125 and the first update is at step 150; in between the
+    # built-in law releases nothing (no cell holds a sensor), and so must the
+    # Python law (obs.labels = -1 then)
+    sim = close_to_builtin(["time.T=0.6", "robots.t_react=0.25"])
+    u = sim.series(0)[:, engine.N_BASE + engine.R_U]
+    assert np.all(u[125:150] == 0) and u[150] > 0
+
+
 def write_law(tmp_path, body: str, name="law.py"):
     (tmp_path / name).write_text(textwrap.dedent(body))
     return str(tmp_path / name)

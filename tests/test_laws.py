@@ -102,3 +102,17 @@ def test_compare_refuses_a_folder_that_is_not_a_run(tmp_path):
     lines = [ln for ln in out.stderr.splitlines() if not ln.startswith("[Taichi]")]
     assert len(lines) == 1 and "is not a run folder" in lines[0], out.stderr
     assert not (tmp_path / "o").exists()
+
+
+def test_compare_keeps_every_run_and_refuses_an_out_that_is_a_file(tmp_path):
+    cvt = "renders/paper_icma05/cvt"
+    out = subprocess.run([sys.executable, "-m", "taichi_mas.cli", "compare", cvt, cvt, cvt, "--out", str(tmp_path / "o")],
+                         capture_output=True, text=True)
+    assert out.returncode == 0, out.stderr
+    table = json.loads((tmp_path / "o" / "compare.json").read_text())
+    assert list(table) == ["paper_icma05", "paper_icma05/cvt", "paper_icma05/cvt #2"]
+    (tmp_path / "f").write_text("")
+    out = subprocess.run([sys.executable, "-m", "taichi_mas.cli", "compare", cvt, "--out", str(tmp_path / "f")],
+                         capture_output=True, text=True)
+    lines = [ln for ln in out.stderr.splitlines() if not ln.startswith("[Taichi]")]
+    assert out.returncode != 0 and len(lines) == 1 and "is a file" in lines[0], out.stderr

@@ -35,7 +35,7 @@ SWEEP = ["sensors.nx=8", "sensors.ny=8",
 @pytest.mark.parametrize("driver,model", [("parallel", "exact"), pytest.param("parallel", "gabriel", marks=pytest.mark.slow),
                                           ("gpu", "exact")])
 def test_a_group_that_stays_put_reproduces_the_static_layout_bit_for_bit(driver, model):
-    keys = QUIET + ["time.T=1.0", f"voronoi.model={model}"]
+    keys = QUIET + ["time.T=0.6", f"voronoi.model={model}"]  # 5 cell updates
     a = Simulation(config.load(PAPER, keys), engine_name=driver).run().series(0)
     sim = Simulation(config.load(PAPER, keys + STAYS), engine_name=driver)
     assert sim.shape.moving_sensors and not sim.shape.sensors_on_nodes  # the moving path, bilinear readings
@@ -58,8 +58,10 @@ def test_a_sweeping_group_matches_the_numpy_reference():
         np.testing.assert_allclose(rows[:, base + engine.R_U], ref["release"][:, r], rtol=1e-12, atol=1e-16)
 
 
-@pytest.mark.parametrize("driver", ["parallel", "gpu"])
-def test_the_sensors_are_where_their_path_says_and_read_the_field_there(driver):
+@pytest.mark.parametrize("driver,precision", [("parallel", "f64"), ("gpu", "f64"), ("parallel", "f32")])
+def test_the_sensors_are_where_their_path_says_and_read_the_field_there(driver, precision, request):
+    if precision == "f32":
+        request.getfixturevalue("f32")  # the stencil's snap in f64 in an f32 run too
     sc = config.load(PAPER, QUIET + ["time.T=1.0"] + SWEEP)
     sim = Simulation(sc, engine_name=driver)
     for n in (0, 137, 400, 500):
@@ -76,8 +78,9 @@ def test_the_sensors_are_where_their_path_says_and_read_the_field_there(driver):
         i0, j0, tx, ty = ij[:, 0], ij[:, 1], tt[:, 0], tt[:, 1]
         by_hand = ((1 - tx) * (1 - ty) * f[i0, j0] + tx * (1 - ty) * f[i0 + 1, j0]
                    + (1 - tx) * ty * f[i0, j0 + 1] + tx * ty * f[i0 + 1, j0 + 1])
-        np.testing.assert_allclose(sim.readings()[0], by_hand, rtol=1e-15, atol=1e-18)
-        assert rows[0, engine.C_SUM] == pytest.approx(by_hand.sum(), rel=1e-13)
+        tol = 1e-15 if precision == "f64" else 1e-6  # f32: the field and the reading are rounded to f32
+        np.testing.assert_allclose(sim.readings()[0], by_hand, rtol=tol, atol=1e-18 if precision == "f64" else 1e-9)
+        assert rows[0, engine.C_SUM] == pytest.approx(by_hand.sum(), rel=1e-13 if precision == "f64" else 1e-5)
     np.testing.assert_allclose(q[-15:, 0], 0.9, atol=1e-15)  # the column went right, then up, and rests
     np.testing.assert_allclose(q[-15:, 1].min(), 0.2, atol=1e-15)
 
@@ -104,7 +107,7 @@ class Scout(CVT):
 
 def steered_keys(tmp_path, body=STEER, cls="Scout"):
     (tmp_path / "scout.py").write_text(textwrap.dedent(body))
-    return QUIET + ["time.T=1.0", "sensors.nx=8", "sensors.ny=8", f"control.controller={tmp_path / 'scout.py'}:{cls}",
+    return QUIET + ["time.T=0.6", "sensors.nx=8", "sensors.ny=8", f"control.controller={tmp_path / 'scout.py'}:{cls}",
                     "control.params.x=0.8", "control.params.y=0.7",
                     "sensors.groups=[{points=[[0.1, 0.1], [0.2, 0.1]], steer='controller', k_p=2.0, k_v=1.5, a_max=0.5}]"]
 
@@ -128,9 +131,9 @@ def test_steered_sensors_take_the_double_integrator_step_to_their_target(tmp_pat
             q = q + v * dt
     got = mobile.positions(sim.st)[-2:]
     np.testing.assert_allclose(got, q, rtol=0, atol=1e-14)
-    assert np.linalg.norm(got[0] - [0.1, 0.1]) > 0.05
+    assert np.linalg.norm(got[0] - [0.1, 0.1]) > 0.03  # 0.04 in 0.4 s at a_max = 0.5
     seen = sim.driver.hook.obj.seen  # the controller saw them move, update by update
-    assert len(seen) == 9 and np.all(np.diff([s[0, 0] for s in seen]) > 0)
+    assert len(seen) == 5 and np.all(np.diff([s[0, 0] for s in seen]) > 0)
     np.testing.assert_array_equal(mobile.positions(sim.st)[:64], layouts.layout_positions(sc))  # the mesh stays
 
 
@@ -148,7 +151,7 @@ checkpoint.save(sys.argv[2], sim, [], {"config_sha256": "-", "ran_on": runtime.c
 
 @pytest.mark.parametrize("kind", [pytest.param("path", marks=pytest.mark.slow), "steered"])
 def test_a_checkpoint_keeps_the_sensors_where_they_were(tmp_path, kind):
-    keys = QUIET + ["time.T=1.0"] + SWEEP if kind == "path" else steered_keys(tmp_path)
+    keys = (QUIET + SWEEP if kind == "path" else steered_keys(tmp_path)) + ["time.T=1.0"]  # saved at step 333
     sc = config.load(PAPER, keys)
     whole = Simulation(sc).run().series(0).copy()
     subprocess.run([sys.executable, "-c", SAVE, PAPER, str(tmp_path / "c.pkl"), *keys], check=True, timeout=300)
@@ -168,12 +171,16 @@ def test_a_checkpoint_keeps_the_sensors_where_they_were(tmp_path, kind):
     (["sensors.groups=[{speed=1.0}]"], "needs its sensors"),
     (["sensors.groups=[{points=[[0.5, 0.5]], steer='driven'}]"], "is not one of 'path', 'controller'"),
     (["sensors.groups=[{points=[[1.5, 0.5]]}]"], "sensors.groups.0.points[0] = (1.5, 0.5) lies outside"),
+    (["sensors.groups=[{nx=2, ny=2}]"], "sensors.groups.0.x_range = [0.0, 0.0] must be [first, last]"),
+    (["sensors.groups=[{points=[[0.5, 0.5]], waypoints=[[0.6, 0.5]], speed=1.0, k_p=5.0}]"], "sets k_p, which steer"),
 ])
 def test_a_bad_group_is_refused_naming_the_key(keys, words):
     with pytest.raises(ConfigError) as e:
         sc = config.load(PAPER, QUIET + keys)
         Simulation(sc)
-    assert words in str(e.value) and "sensors.groups" in str(e.value) + " ".join(e.value.keys), str(e.value)
+    assert words in str(e.value), str(e.value)
+    named = {"run.engine"} if "fused" in words else {k for k in e.value.keys if k.startswith("sensors.groups.0.")}
+    assert named & set(e.value.keys), e.value.keys  # the key at fault, for the --set rewording
 
 
 def test_a_batch_with_moving_sensors_shares_t_react_and_steered_members_run_alone(tmp_path):

@@ -136,7 +136,8 @@ def test_simulation_fast_and_fused_equal_plain_f32(tmp_path, monkeypatch, f32):
     check_simulation(tmp_path, monkeypatch, "f32")
 
 
-@pytest.mark.parametrize("precision", ["f64", "f32"])
+# f32: the same code in the other dtype, which test_simulation_fast_and_fused_equal_plain_f32 runs by default
+@pytest.mark.parametrize("precision", ["f64", pytest.param("f32", marks=pytest.mark.slow)])
 def test_substep_counts_and_parities(tmp_path, monkeypatch, precision, request):
     # straight on the State: any n_sub from either parity, random fields and
     # release rates; the result must sit at parity (p + n_sub) % 2

@@ -218,6 +218,7 @@ def test_ray_matches_local_and_retries_a_killed_worker(ray_plan, tmp_path, monke
     assert (tmp_path / "out" / "sweep.csv").read_text() == local
 
 
+@pytest.mark.slow  # 13 s; test_ray_matches_local_and_retries_a_killed_worker runs Ray by default
 def test_ray_lost_batch_keeps_other_rows_and_resume_runs_only_it(ray_plan, tmp_path, monkeypatch):
     plan, local = ray_plan
     monkeypatch.setenv(sweep.CRASH_ENV, "m00003")  # no marker: it dies on the retry too

@@ -17,6 +17,9 @@ from .figures import fig_safe, fig_sensor_sum, load_run
 COLOURS = ("#c0392b", "#1e8449", "#7d3c98", "#2471a3", "#ca6f1e", "#555555")
 LINES = ("-", "--", "-.", ":")
 
+NEEDED = ("name", "final_over_peak", "peak_sensor_sum", "final_safe_fraction", "final_overdose_fraction",
+          "t_safe_90", "ledger", "config")
+
 # (heading, how it is read from summary.json, format)
 COLUMNS = (
     ("final / peak of the sensor sum", lambda s: s["final_over_peak"], "{:.1%}"),
@@ -39,8 +42,9 @@ def law_of(summary: dict) -> str:
     return control.get("controller") or control["mode"]
 
 
-def compare(dirs: list[Path], out: Path) -> list[Path]:
-    """Figures and tables of the runs in dirs (in that order) into out; the files written."""
+def load_runs(dirs: list[Path]) -> dict:
+    """name -> RunFiles of each run folder, in order; ValueError or
+    FileNotFoundError naming a folder that is not a run of this version."""
     runs = {}
     for d in dirs:
         d = Path(d)
@@ -48,13 +52,25 @@ def compare(dirs: list[Path], out: Path) -> list[Path]:
             raise FileNotFoundError(f"{d} is not a run folder (no series.csv and summary.json); "
                                     f"`taichi-mas run CONFIG --out {d}` writes one")
         run = load_run(d)
+        missing = [k for k in NEEDED if k not in run.summary]
+        if missing or "released" not in run.summary.get("ledger", {}) or "control" not in run.summary.get("config", {}):
+            raise ValueError(f"{d}/summary.json lacks {', '.join(missing) or 'the ledger or config'}: it was written "
+                             f"by an older taichi-mas; run it again (taichi-mas run CONFIG --out {d})")
         key = run.summary["name"]
         if key in runs:  # e.g. the paper's cvt and uniform runs: the folder tells them apart
             key = f"{key}/{d.name}"
+        k = 2
+        while key in runs:
+            key, k = f"{run.summary['name']}/{d.name} #{k}", k + 1
         runs[key] = run
     domains = {(r.sc.grid.Lx, r.sc.grid.Ly) for r in runs.values()}
     if len(domains) > 1:
         raise ValueError(f"the runs have different domains {sorted(domains)}: a sensor sum compares only on one")
+    return runs
+
+
+def compare(runs: dict, out: Path) -> list[Path]:
+    """Figures and tables of runs (load_runs) into out; the files written."""
     styles = {k: (f"{k} ({law_of(r.summary)})", COLOURS[i % len(COLOURS)], LINES[i // len(COLOURS) % len(LINES)])
               for i, (k, r) in enumerate(runs.items())}
     out = Path(out)

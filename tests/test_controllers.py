@@ -14,6 +14,7 @@ import textwrap
 
 import numpy as np
 import pytest
+from conftest import save_in_another_process
 
 from taichi_mas import config, engine
 from taichi_mas.controllers import ControllerError
@@ -105,18 +106,6 @@ def test_a_release_returned_by_update_is_held_until_the_next_update(tmp_path):
     assert sim.driver.hook.obj.updates == 9
 
 
-SAVE = """
-import sys
-from taichi_mas import checkpoint, config, runtime
-from taichi_mas.simulation import Simulation
-runtime.init("cpu", "f64")
-sc = config.load(sys.argv[1], sys.argv[3:])
-sim = Simulation(sc)
-sim.advance(320)
-checkpoint.save(sys.argv[2], sim, [], {"config_sha256": "-", "ran_on": runtime.current().arch, "engine": sim.engine})
-"""
-
-
 def test_a_checkpoint_keeps_the_controller_state(tmp_path):
     # the controller counts its updates; a run saved half-way in another
     # process and resumed here goes on with that count and the same
@@ -128,7 +117,7 @@ def test_a_checkpoint_keeps_the_controller_state(tmp_path):
     keys = QUIET + ["time.T=1.0", f"control.controller={path}:Held", "control.params.gain=0.05"]
     sc = config.load(PAPER, keys)
     whole = Simulation(sc).run().series(0).copy()
-    subprocess.run([sys.executable, "-c", SAVE, PAPER, str(tmp_path / "c.pkl"), *keys], check=True, timeout=300)
+    save_in_another_process(PAPER, tmp_path / "c.pkl", 320, keys)
     again = Simulation(sc)
     checkpoint.restore(again, [], checkpoint.read(tmp_path / "c.pkl"))
     assert again.driver.hook.obj.updates == 5  # t = 0.2 .. 0.6

@@ -8,12 +8,11 @@ the double integrator written out here; checkpoints keep the sensors where
 they were; mistakes are refused in one line naming the key.
 """
 
-import subprocess
-import sys
 import textwrap
 
 import numpy as np
 import pytest
+from conftest import save_in_another_process
 
 from taichi_mas import checkpoint, config, engine, layouts, mobile, reference
 from taichi_mas.config import ConfigError
@@ -109,7 +108,7 @@ def steered_keys(tmp_path, body=STEER, cls="Scout"):
     (tmp_path / "scout.py").write_text(textwrap.dedent(body))
     return QUIET + ["time.T=0.6", "sensors.nx=8", "sensors.ny=8", f"control.controller={tmp_path / 'scout.py'}:{cls}",
                     "control.params.x=0.8", "control.params.y=0.7",
-                    "sensors.groups=[{points=[[0.1, 0.1], [0.2, 0.1]], steer='controller', k_p=2.0, k_v=1.5, a_max=0.5}]"]
+                    "sensors.groups=[{points=[[0.1, 0.1], [0.2, 0.1]], steer='controller', k_p=2.0, k_v=1.5, a_max=1.2}]"]
 
 
 def test_steered_sensors_take_the_double_integrator_step_to_their_target(tmp_path):
@@ -126,27 +125,15 @@ def test_steered_sensors_take_the_double_integrator_step_to_their_target(tmp_pat
         if n >= sc.react_step:
             f = -2.0 * (q - goal) - 1.5 * v
             norm = np.linalg.norm(f, axis=1, keepdims=True)
-            f = np.where(norm > 0.5, f * (0.5 / np.where(norm > 0, norm, 1.0)), f)
+            f = np.where(norm > 1.2, f * (1.2 / np.where(norm > 0, norm, 1.0)), f)
             v = v + f * dt
             q = q + v * dt
     got = mobile.positions(sim.st)[-2:]
     np.testing.assert_allclose(got, q, rtol=0, atol=1e-14)
-    assert np.linalg.norm(got[0] - [0.1, 0.1]) > 0.03  # 0.04 in 0.4 s at a_max = 0.5
+    assert np.linalg.norm(got[0] - [0.1, 0.1]) > 0.05
     seen = sim.driver.hook.obj.seen  # the controller saw them move, update by update
     assert len(seen) == 5 and np.all(np.diff([s[0, 0] for s in seen]) > 0)
     np.testing.assert_array_equal(mobile.positions(sim.st)[:64], layouts.layout_positions(sc))  # the mesh stays
-
-
-SAVE = """
-import sys
-from taichi_mas import checkpoint, config, runtime
-from taichi_mas.simulation import Simulation
-runtime.init("cpu", "f64")
-sc = config.load(sys.argv[1], sys.argv[3:])
-sim = Simulation(sc)
-sim.advance(333)
-checkpoint.save(sys.argv[2], sim, [], {"config_sha256": "-", "ran_on": runtime.current().arch, "engine": sim.engine})
-"""
 
 
 @pytest.mark.parametrize("kind", [pytest.param("path", marks=pytest.mark.slow), "steered"])
@@ -154,7 +141,7 @@ def test_a_checkpoint_keeps_the_sensors_where_they_were(tmp_path, kind):
     keys = (QUIET + SWEEP if kind == "path" else steered_keys(tmp_path)) + ["time.T=1.0"]  # saved at step 333
     sc = config.load(PAPER, keys)
     whole = Simulation(sc).run().series(0).copy()
-    subprocess.run([sys.executable, "-c", SAVE, PAPER, str(tmp_path / "c.pkl"), *keys], check=True, timeout=300)
+    save_in_another_process(PAPER, tmp_path / "c.pkl", 333, keys)
     again = Simulation(sc)
     checkpoint.restore(again, [], checkpoint.read(tmp_path / "c.pkl"))
     again.advance(again.n_total - again.n, observe_last=True)
@@ -242,3 +229,24 @@ def test_the_example_config_sweeps_the_domain_and_its_snapshots_say_where(tmp_pa
         for k, t in enumerate(z["t"]):
             np.testing.assert_allclose(z["sensor_xy"][k], layouts.path_group_positions(sc, t), atol=1e-15)
         assert z["sensor_xy"][-1, 0, 0] == pytest.approx(A + 0.25, abs=1e-12)  # 0.5 per second for 0.5 s
+
+
+def test_the_parallel_driver_sorts_the_moved_sensors_into_tiles_at_each_update():
+    # at an update the tiles and sensor order are those of where the sensors
+    # are then: sorting them again at that moment changes nothing (a sensor
+    # outside its tile would still be assigned right, by a slower path whose
+    # sums run in no fixed order)
+    from taichi_mas import binning
+
+    sc = config.load(PAPER, QUIET + ["time.T=1.0"] + SWEEP)
+    sim = Simulation(sc)
+    sim.advance(300)
+    sim.observe()  # items 1-4 of step 300, a cell update
+    bn = binning.binner(sim.st)
+    at_update = bn.sperm.to_numpy().copy(), bn.sstart.to_numpy().copy()
+    bn.refresh(sim.st)
+    np.testing.assert_array_equal(bn.sperm.to_numpy(), at_update[0])
+    np.testing.assert_array_equal(bn.sstart.to_numpy(), at_update[1])
+    start = Simulation(config.load(PAPER, QUIET + ["time.T=1.0"] + SWEEP))  # the order at t = 0 is another
+    sb = binning.binner(start.st)
+    assert not np.array_equal(sb.sstart.to_numpy(), at_update[1])

@@ -68,7 +68,10 @@ def test_the_ledger_closes_f64(case, driver):
         assert np.max(np.abs(rows[:, engine.C_BOUNDARY_OUT])) > 1e-5 * scale(rows)  # the walls take part
 
 
-@pytest.mark.parametrize("case", ["paper, cvt", "robin walls", "dirichlet sides", "segments"])
+# each f32 case compiles every kernel anew (a new runtime); "segments" has a Dirichlet and a Robin
+# part, so the whole-side cases run by default in f64 only
+@pytest.mark.parametrize("case", ["paper, cvt", pytest.param("robin walls", marks=pytest.mark.slow),
+                                  pytest.param("dirichlet sides", marks=pytest.mark.slow), "segments"])
 def test_the_ledger_closes_f32(case, f32):
     sc = config.load(PAPER, CASES[case] + T)
     for driver in ("fused", "parallel", "gpu"):

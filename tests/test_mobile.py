@@ -57,7 +57,8 @@ def test_a_sweeping_group_matches_the_numpy_reference():
         np.testing.assert_allclose(rows[:, base + engine.R_U], ref["release"][:, r], rtol=1e-12, atol=1e-16)
 
 
-@pytest.mark.parametrize("driver,precision", [("parallel", "f64"), ("gpu", "f64"), ("parallel", "f32")])
+@pytest.mark.parametrize("driver,precision", [("parallel", "f64"), ("gpu", "f64"),
+                                              pytest.param("parallel", "f32", marks=pytest.mark.slow)])
 def test_the_sensors_are_where_their_path_says_and_read_the_field_there(driver, precision, request):
     if precision == "f32":
         request.getfixturevalue("f32")  # the stencil's snap in f64 in an f32 run too
@@ -136,7 +137,10 @@ def test_steered_sensors_take_the_double_integrator_step_to_their_target(tmp_pat
     np.testing.assert_array_equal(mobile.positions(sim.st)[:64], layouts.layout_positions(sc))  # the mesh stays
 
 
-@pytest.mark.parametrize("kind", [pytest.param("path", marks=pytest.mark.slow), "steered"])
+# slow: a checkpoint holds every State field, the sensors' among them (tests/test_checkpoint.py checks a
+# resume by default); these check that the moving sensors' are all it needs
+@pytest.mark.parametrize("kind", [pytest.param("path", marks=pytest.mark.slow),
+                                  pytest.param("steered", marks=pytest.mark.slow)])
 def test_a_checkpoint_keeps_the_sensors_where_they_were(tmp_path, kind):
     keys = (QUIET + SWEEP if kind == "path" else steered_keys(tmp_path)) + ["time.T=1.0"]  # saved at step 333
     sc = config.load(PAPER, keys)

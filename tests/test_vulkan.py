@@ -62,13 +62,17 @@ SPIRV_MAGIC = struct.pack("<I", 0x07230203)
 def lane(tmp_path_factory):
     d = tmp_path_factory.mktemp("lane")
     out = {}
+    procs = {}
+    # both at once: each spends most of its time compiling, on one core
     for arch in (ARCH, "cpu"):
         env = dict(os.environ, MPLBACKEND="Agg")
         if arch == ARCH:  # a cache of its own, so that every module it compiles is there to validate
             env["TI_OFFLINE_CACHE_FILE_PATH"] = str(d / "cache")
-        r = subprocess.run([sys.executable, str(LANE), arch, str(d / f"{arch}.npz")], env=env,
-                           capture_output=True, text=True, timeout=600)
-        assert r.returncode == 0, r.stderr[-3000:]
+        procs[arch] = subprocess.Popen([sys.executable, str(LANE), arch, str(d / f"{arch}.npz")], env=env,
+                                       stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    for arch, p in procs.items():
+        _, err = p.communicate(timeout=600)
+        assert p.returncode == 0, err[-3000:]
         out["device" if arch == ARCH else "cpu"] = dict(np.load(d / f"{arch}.npz"))
     out["cache"] = d / "cache"
     return out
@@ -90,7 +94,7 @@ def test_the_lane_ran_the_gpu_driver_on_the_device(lane):
 
 
 @pytest.mark.parametrize("name", ["paper_exact", "paper_gabriel_noise", "grid_256", "batch0", "batch1", "batch2",
-                                  "batch3", "paper_f32", "sensors_300", "bound_gabriel"])
+                                  "batch3", "paper_f32", "sensors_300", "bound_gabriel", "moving_sensors"])
 def test_vulkan_agrees_with_the_cpu(lane, name):
     a, b = lane["cpu"][f"{name}/series"], lane["device"][f"{name}/series"]
     fa, fb = lane["cpu"][f"{name}/field"], lane["device"][f"{name}/field"]

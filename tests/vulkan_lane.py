@@ -32,6 +32,10 @@ CASES = {
     # low, this would be cut short on lavapipe and disagree with the CPU
     "bound_gabriel": ("f64", ["voronoi.model=gabriel", "robots.layout=random", "robots.count=230", "robots.seed=3",
                               "time.T=1.0"]),
+    # a column of sensors sweeping beside a static mesh (taichi_mas/mobile.py; the CPU takes the parallel driver)
+    "moving_sensors": ("f64", ["time.T=1.0", "sensors.nx=8", "sensors.ny=8",
+                               "sensors.groups=[{nx=1, ny=15, x_range=[0.05, 0.05], y_range=[0.05, 0.75], "
+                               "waypoints=[[0.9, 0.05], [0.9, 0.2]], speed=1.2}]"]),
 }
 BATCH = [[], ["control.K_c=0.2", "boundary.x1.segments=[{range = [0.2, 0.5], type = 'dirichlet', C = 0.0}]"], ["sensors.noise_std=0.005", "sensors.noise_seed=4"], ["control.mode=uniform"]]
 

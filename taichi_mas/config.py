@@ -615,6 +615,10 @@ def _sensor_groups(src, sc: Scenario) -> None:
             _inside(src, f"{key}.points[{j}]" if g.points else f"{key} (mesh point {j})", p, sc,
                     (f"{key}.points",) if g.points else (f"{key}.x_range", f"{key}.y_range"))
         if g.steer == "path":
+            if g.waypoints and not g.speed > 0:
+                raise ConfigError(f"{src}: {key} has waypoints and speed = {g.speed:g}: it would never leave its "
+                                  "start; give a speed > 0, or drop the waypoints for sensors that stay put",
+                                  key=(f"{key}.speed", f"{key}.waypoints"))
             set_gains = [a for a, v in (("k_p", g.k_p), ("k_v", g.k_v), ("a_max", g.a_max))
                          if v != getattr(SensorGroup, a)]
             if set_gains:
@@ -635,7 +639,7 @@ def _sensor_groups(src, sc: Scenario) -> None:
                 if len(out):
                     m = int(out[0])
                     raise ConfigError(f"{src}: {key}.waypoints[{j}] = ({w[0]:g}, {w[1]:g}) takes the group's sensor "
-                                      f"{m} to ({moved[m, 0]:g}, {moved[m, 1]:g}), outside the domain [0, {Lx:g}] x "
+                                      f"{m} (from 0) to ({moved[m, 0]:g}, {moved[m, 1]:g}), outside the domain [0, {Lx:g}] x "
                                       f"[0, {Ly:g}] (the group keeps its shape: its first sensor goes to each "
                                       "waypoint); move the waypoint in", key=(f"{key}.waypoints", "grid.Lx", "grid.Ly"))
         else:
@@ -650,6 +654,23 @@ def _sensor_groups(src, sc: Scenario) -> None:
             _positive(src, f"{key}.k_p", g.k_p, allow_zero=True)
             _positive(src, f"{key}.k_v", g.k_v, allow_zero=True)
             _positive(src, f"{key}.a_max", g.a_max)
+
+
+def fused_refusal(sc: Scenario) -> ConfigError | None:
+    """Why run.engine = 'fused' cannot run sc, or None: its one kernel runs
+    whole steps, each member's apart (docs/model.md §5.1, §14)."""
+    from .layouts import sensors_move
+
+    s = sc.source_file or sc.name
+    fix = "use run.engine = 'auto' (the parallel driver on a CPU, the GPU driver on a GPU)"
+    if sc.control.controller:
+        return ConfigError(f"{s}: run.engine = 'fused' runs whole steps in one kernel and cannot stop mid-step for "
+                           f"control.controller; {fix}", key=("run.engine", "control.controller"))
+    if sensors_move(sc):
+        return ConfigError(f"{s}: run.engine = 'fused' runs each member's steps apart, and moving sensors "
+                           f"(sensors.groups) are shared by the batch and move once a step for all of it; {fix}",
+                           key=("run.engine", "sensors.groups"))
+    return None
 
 
 def validate(sc: Scenario) -> None:
@@ -824,6 +845,8 @@ def validate(sc: Scenario) -> None:
     if not 2 <= rd.palette_colors <= 256:
         raise ConfigError(f"{s}: render.palette_colors must be in 2..256", key=f"render.palette_colors")
     _choice(s, "run.engine", sc.run.engine, CHOICES["run.engine"])
+    if sc.run.engine == "fused" and fused_refusal(sc) is not None:
+        raise fused_refusal(sc)
     _int_range(s, "run.fuse_substeps", sc.run.fuse_substeps, 1, 16)
     _int_range(s, "run.chunk_steps", sc.run.chunk_steps, 0, 10 ** 6, " (0 = automatic)")
     _int_range(s, "run.seed", sc.run.seed, 0, MAX_INDEX, " (Taichi's 32-bit seed)")

@@ -221,8 +221,9 @@ class Hook:
             obs = obs or self.observation(st, n)
             out = self._call("update", obs, n)
             if not isinstance(out, dict) or "target" not in out:
-                raise ControllerError(f"{self.name}: update() at t = {n * self.dt:g} s (step {n}) returned "
-                                      f"{type(out).__name__}, not a dict with a 'target' (B, R, 2) array")
+                got = f"a dict with keys {sorted(map(str, out))}" if isinstance(out, dict) else type(out).__name__
+                raise ControllerError(f"{self.name}: update() at t = {n * self.dt:g} s (step {n}) returned {got}, "
+                                      "not a dict with a 'target' (B, R, 2) array")
             target = self._check(out["target"], "target", n, due)
             if "release" in out and not self.has_release:
                 new = self._check(out["release"], "release", n, due)
@@ -300,9 +301,9 @@ class Hook:
         for s in np.flatnonzero(self.steered):
             x, y = arr[s]
             if not (np.isfinite(x) and np.isfinite(y)):
-                raise ControllerError(f"{at}, sensor_target row {s} (a steered sensor) = ({x:g}, {y:g}) is not finite")
+                raise ControllerError(f"{at}, sensor_target row {s} (sensor {s} from 0, steered) = ({x:g}, {y:g}) is not finite")
             if not (0 <= x <= Lx and 0 <= y <= Ly):
-                raise ControllerError(f"{at}, sensor_target row {s} (a steered sensor) = ({x:g}, {y:g}) lies outside the domain "
+                raise ControllerError(f"{at}, sensor_target row {s} (sensor {s} from 0, steered) = ({x:g}, {y:g}) lies outside the domain "
                                       f"[0, {Lx:g}] x [0, {Ly:g}]")
         return arr
 

@@ -20,7 +20,7 @@ import taichi as ti
 
 from . import drivers, engine, mobile
 from . import params as I
-from .config import ConfigError, Scenario
+from .config import ConfigError, Scenario, fused_refusal
 from .fields import Group
 from .layouts import layout_positions, sensor_positions, sensor_stencil, sensors_move
 from .runtime import cache as runtime_cache
@@ -265,20 +265,10 @@ def engine_for(sc: Scenario, name: str | None = None) -> str:
     launch-bound), else the parallel one."""
     name = name or sc.run.engine
     gpu_arch = on_gpu()
-    if sensors_move(sc) and not sc.control.controller and name in ("auto", "fused"):
-        if name == "fused":
-            raise ConfigError(f"{sc.source_file or sc.name}: run.engine = 'fused' runs each member's steps apart, "
-                              "and moving sensors (sensors.groups) are shared by the batch and move once a step "
-                              "for all of it; use run.engine = 'auto' (the parallel driver on a CPU, the GPU "
-                              "driver on a GPU)", key=("run.engine", "sensors.groups"))
-        name = "gpu" if gpu_arch else "parallel"
-    if sc.control.controller and name in ("auto", "fused"):
-        if name == "fused":
-            raise ConfigError(f"{sc.source_file or sc.name}: run.engine = 'fused' runs whole steps in one kernel "
-                              "and cannot stop mid-step for control.controller; use run.engine = 'auto' "
-                              "(the parallel driver on a CPU, the GPU driver on a GPU)",
-                              key=("run.engine", "control.controller"))
-        name = "gpu" if gpu_arch else "parallel"
+    if name == "fused" and fused_refusal(sc) is not None:  # validate refuses it in the config; a caller's name too
+        raise fused_refusal(sc)
+    if name == "auto" and (sc.control.controller or sensors_move(sc)):
+        name = "gpu" if gpu_arch else "parallel"  # drivers that stop mid-step and move a batch's sensors
     if name == "auto":
         name = "gpu" if gpu_arch else ("fused" if sc.grid.nx * sc.grid.ny <= 128 * 128 else "parallel")
     elif gpu_arch and not drivers.DRIVERS[name].runs_on_gpu:

@@ -197,7 +197,7 @@ def test_the_command_prints_one_line_and_writes_nothing(tmp_path):
     (["control.controller=no/such/file.py:Law"], "no file"),
     (["control.controller=taichi_mas.laws:CVT", "control.mode=uniform"], "leave control.mode = 'cvt'"),
     (["control.params.gain=2"], "control.params is for control.controller"),
-    (["control.controller=taichi_mas.laws:CVT", "run.engine=fused"], "cannot stop mid-step"),
+    (["control.controller=taichi_mas.laws:CVT", "run.engine=fused"], r"--set run.engine=fused: .*cannot stop mid-step"),
 ])
 def test_a_bad_controller_config_is_refused_before_the_run(keys, words):
     with pytest.raises(config.ConfigError, match=words):

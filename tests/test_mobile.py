@@ -153,16 +153,17 @@ def test_a_checkpoint_keeps_the_sensors_where_they_were(tmp_path, kind):
 
 
 @pytest.mark.parametrize("keys,words", [
-    (["run.engine=fused"] + SWEEP, "run.engine = 'fused' runs each member's steps apart"),
+    (SWEEP + ["run.engine=fused"], "--set run.engine=fused: run.engine = 'fused' runs each member's steps apart"),
     (["sensors.groups=[{points=[[0.5, 0.5]], steer='controller'}]"], "needs control.controller"),
     (["sensors.groups=[{points=[[0.5, 0.5], [0.9, 0.5]], waypoints=[[0.7, 0.5]], speed=1.0}]"],
-     "waypoints[0] = (0.7, 0.5) takes the group's sensor 1 to (1.1"),
+     "waypoints[0] = (0.7, 0.5) takes the group's sensor 1 (from 0) to (1.1"),
     (["sensors.groups=[{points=[[0.5, 0.5]], waypoints=[[0.5, 1.2]], speed=1.0}]"], "outside the domain"),
     (["sensors.groups=[{points=[[0.5, 0.5]], nx=2, ny=2}]"], "gives both points and a mesh"),
     (["sensors.groups=[{speed=1.0}]"], "needs its sensors"),
     (["sensors.groups=[{points=[[0.5, 0.5]], steer='driven'}]"], "is not one of 'path', 'controller'"),
     (["sensors.groups=[{points=[[1.5, 0.5]]}]"], "sensors.groups.0.points[0] = (1.5, 0.5) lies outside"),
     (["sensors.groups=[{nx=2, ny=2}]"], "sensors.groups.0.x_range = [0.0, 0.0] must be [first, last]"),
+    (["sensors.groups=[{points=[[0.5, 0.5]], waypoints=[[0.6, 0.5]]}]"], "has waypoints and speed = 0"),
     (["sensors.groups=[{points=[[0.5, 0.5]], waypoints=[[0.6, 0.5]], speed=1.0, k_p=5.0}]"], "sets k_p, which steer"),
 ])
 def test_a_bad_group_is_refused_naming_the_key(keys, words):

@@ -845,8 +845,8 @@ def validate(sc: Scenario) -> None:
     if not 2 <= rd.palette_colors <= 256:
         raise ConfigError(f"{s}: render.palette_colors must be in 2..256", key=f"render.palette_colors")
     _choice(s, "run.engine", sc.run.engine, CHOICES["run.engine"])
-    if sc.run.engine == "fused" and fused_refusal(sc) is not None:
-        raise fused_refusal(sc)
+    if sc.run.engine == "fused" and (refusal := fused_refusal(sc)) is not None:
+        raise refusal
     _int_range(s, "run.fuse_substeps", sc.run.fuse_substeps, 1, 16)
     _int_range(s, "run.chunk_steps", sc.run.chunk_steps, 0, 10 ** 6, " (0 = automatic)")
     _int_range(s, "run.seed", sc.run.seed, 0, MAX_INDEX, " (Taichi's 32-bit seed)")

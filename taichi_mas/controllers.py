@@ -264,6 +264,13 @@ class Hook:
             raise ControllerError(f"{at}, {what} has shape {arr.shape}; expected {shape} "
                                   f"({'B, R, 2' if what == 'target' else 'B, R'}: members, robots"
                                   f"{', x and y' if what == 'target' else ''})")
+        used = arr[rows]  # the whole batch at once; member by member below only to say where it went wrong
+        if np.isfinite(used).all():
+            if what != "target" and (used >= 0).all():
+                return arr
+            Lx, Ly = self.domain
+            if what == "target" and ((used >= 0).all() and (used[..., 0] <= Lx).all() and (used[..., 1] <= Ly).all()):
+                return arr
         for b in np.flatnonzero(rows):
             bad = ~np.isfinite(arr[b])
             if bad.any():

@@ -19,7 +19,7 @@ import numpy as np
 import taichi as ti
 
 from . import motion
-from .layouts import group_points, sensors_move
+from .layouts import group_points, layout_positions, sensor_positions, sensors_move
 from .motion import vec2
 
 # st.sensor_par's columns: speed, then k_p, k_v, a_max of a steered group
@@ -36,23 +36,27 @@ def shape_of(sc) -> dict:
                 max_sensor_wp=max(1 + len(g.waypoints) for g in groups))
 
 
-def tables(sc, n_first: int, ns: int, G: int, M: int) -> dict:
+def group_of(sc) -> np.ndarray:
+    """(S,) each sensor's group in sensors.groups, -1 for the layout's."""
+    sizes = [len(layout_positions(sc))] + [len(group_points(g)) for g in sc.sensors.groups]
+    return np.repeat(np.arange(-1, len(sc.sensors.groups), dtype=np.int32), sizes)
+
+
+def tables(sc, ns: int, G: int, M: int) -> dict:
     """The arrays upload() takes: each sensor's group (-1: the layout's) and
     start, each group's path (its first sensor's start, then its waypoints)
-    and constants; n_first: the layout's sensor count."""
+    and constants."""
+    q = sensor_positions(sc)
     home = np.zeros((ns, 2))
+    home[:len(q)] = q
     group = np.full(ns, -1, dtype=np.int32)
+    group[:len(q)] = group_of(sc)
     wp = np.zeros((1, G, M, 2))
     nwp = np.ones((1, G), dtype=np.int32)
     par = np.zeros((G, 4))
     steer = np.zeros(G, dtype=np.int32)
-    s = n_first
     for k, g in enumerate(sc.sensors.groups):
-        pts = group_points(g)
-        home[s:s + len(pts)] = pts
-        group[s:s + len(pts)] = k
-        s += len(pts)
-        path = [pts[0], *g.waypoints]
+        path = [group_points(g)[0], *g.waypoints]
         wp[0, k, :len(path)] = path
         nwp[0, k] = len(path)
         par[k] = (g.speed, g.k_p, g.k_v, g.a_max)
@@ -62,9 +66,9 @@ def tables(sc, n_first: int, ns: int, G: int, M: int) -> dict:
 
 @ti.kernel
 def upload(st: ti.template(), home: ti.types.ndarray(), group: ti.types.ndarray(), wp: ti.types.ndarray(),
-           nwp: ti.types.ndarray(), par: ti.types.ndarray(), steer: ti.types.ndarray(), n_first: ti.i32):
-    """The groups' tables; every moving sensor at rest, its target its start.
-    The layout's sensors (those below n_first) keep st.sensor_home unread."""
+           nwp: ti.types.ndarray(), par: ti.types.ndarray(), steer: ti.types.ndarray()):
+    """The groups' tables; every moving sensor at rest, its target its start
+    (the layout's sensors, group -1, never read theirs)."""
     for s in range(st.n_sensors):
         st.sensor_group[s] = group[s]
         for a in ti.static(range(2)):
@@ -152,8 +156,6 @@ def positions(st) -> np.ndarray:
 
 def steered(sc) -> np.ndarray:
     """(S,) bool: the sensors a controller steers."""
-    from .layouts import layout_positions
-
-    out = [np.zeros(len(layout_positions(sc)), dtype=bool)]
-    out += [np.full(len(group_points(g)), g.steer == "controller") for g in sc.sensors.groups]
-    return np.concatenate(out)
+    # one flag per group, then False, which group -1 (the layout's sensors) picks
+    flags = np.array([g.steer == "controller" for g in sc.sensors.groups] + [False])
+    return flags[group_of(sc)]

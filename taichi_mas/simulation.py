@@ -22,7 +22,7 @@ from . import drivers, engine, mobile
 from . import params as I
 from .config import ConfigError, Scenario, fused_refusal
 from .fields import Group
-from .layouts import layout_positions, sensor_positions, sensor_stencil, sensors_move
+from .layouts import sensor_positions, sensor_stencil, sensors_move
 from .runtime import cache as runtime_cache
 from .runtime import current, on_gpu, real_dtype
 
@@ -265,8 +265,8 @@ def engine_for(sc: Scenario, name: str | None = None) -> str:
     launch-bound), else the parallel one."""
     name = name or sc.run.engine
     gpu_arch = on_gpu()
-    if name == "fused" and fused_refusal(sc) is not None:  # validate refuses it in the config; a caller's name too
-        raise fused_refusal(sc)
+    if name == "fused" and (refusal := fused_refusal(sc)) is not None:  # validate refused the config's; a caller's too
+        raise refusal
     if name == "auto" and (sc.control.controller or sensors_move(sc)):
         name = "gpu" if gpu_arch else "parallel"  # drivers that stop mid-step and move a batch's sensors
     if name == "auto":
@@ -374,9 +374,8 @@ class Simulation:
             ij[:len(q)], tt[:len(q)] = sensor_stencil(self.scenarios[0], q)
         engine.upload(st, *(t.a for t in tables.values()), src_wp, src_nwp, ob_wp, ob_nwp, qq, ij, tt, pos, comm)
         if sh.moving_sensors:
-            n_first = len(layout_positions(self.scenarios[0]))
-            g = mobile.tables(self.scenarios[0], n_first, ns, max(sh.n_sensor_groups, 1), sh.max_sensor_wp)
-            mobile.upload(st, g["home"], g["group"], g["wp"], g["nwp"], g["par"], g["steer"], n_first)
+            g = mobile.tables(self.scenarios[0], ns, max(sh.n_sensor_groups, 1), sh.max_sensor_wp)
+            mobile.upload(st, g["home"], g["group"], g["wp"], g["nwp"], g["par"], g["steer"])
         none = np.zeros((1, 1))
         for b, sc in enumerate(self.scenarios):
             ini = sc.initial

@@ -34,14 +34,17 @@ import tempfile
 import time
 from pathlib import Path
 
+import numpy as np
+
+from . import config, drivers, reference, runtime, vulkan
+from .benchmarks import batch_bench, lloyd_bench, memory_bench, render_bench, stencil_bench
 from .budget import size_text
 from .configs import path as config_path
-
+from .runtime import _has_library, on_gpu
+from .simulation import Simulation, batch_shape
 
 
 def environment() -> dict:
-    from . import runtime
-
     rt = runtime.current()
     return {"arch": rt.arch, "requested_arch": rt.requested_arch, "device": rt.device,
             "threads": os.cpu_count(), "versions": runtime.versions(), "date": time.strftime("%Y-%m-%d"),
@@ -50,9 +53,6 @@ def environment() -> dict:
 
 def measure_paper(repeats: int = 7) -> dict:
     import taichi as ti
-
-    from . import config, reference
-    from .simulation import Simulation
 
     sc = config.load(config_path("paper_icma05.toml"))
     sim = Simulation(sc)
@@ -77,9 +77,6 @@ def measure_controller(quick: bool) -> list[dict]:
     law on the fused and the parallel driver and with the same law written
     in Python (taichi_mas.laws.CVT, on the parallel driver, which a
     controller needs); best of two runs each after a compiling one."""
-    from . import config
-    from .simulation import Simulation
-
     out = []
     for B in ((1, 16) if quick else (1, 256)):
         keys = ["render.enabled=false", "sensors.noise_std=0.001"] + ([] if B == 1 else ["time.T=1.0"])
@@ -111,9 +108,6 @@ def measure_moving_sensors(quick: bool) -> dict:
     driver, f32 field; per control step over 10 periods (each with one cell
     update and its re-sort of the sensors), after a compiling step."""
     import taichi as ti
-
-    from . import config
-    from .simulation import Simulation
 
     side = 512 if quick else 2048
     keys = ["render.enabled=false", f"grid.nx={side}", f"grid.ny={side}", "robots.t_react=0", "time.T=1.0",
@@ -161,11 +155,7 @@ def measure_startup(arch: str | None = None) -> dict:
 
 def measure_control_step(n_steps: int = 10, config_name: str = "large_4096.toml", precision: str = "f32",
                          fuse_substeps: int = 1) -> dict:
-    import numpy as np
     import taichi as ti
-
-    from . import config
-    from .simulation import Simulation
 
     sc = config.load(config_path(config_name), ["robots.t_react=0", f"run.fuse_substeps={fuse_substeps}"])
     t0 = time.perf_counter()
@@ -188,17 +178,12 @@ def measure_control_step(n_steps: int = 10, config_name: str = "large_4096.toml"
 
 
 def _init(precision: str, arch: str | None, fast_math: bool = False):
-    from . import runtime
-
     runtime.init(arch, precision, fast_math=fast_math)
 
 
 def backends(arch: str | None) -> list[str]:
     """The backends of the bench's backend column: the CPU, and every other
     one this machine has (or the CPU and the one asked for by --arch)."""
-    from . import vulkan
-    from .runtime import _has_library
-
     if arch not in (None, "cpu"):
         return ["cpu", arch]
     return ["cpu"] + (["vulkan"] if vulkan.devices() else []) + (["cuda"] if _has_library("cuda") else [])
@@ -213,8 +198,6 @@ def measure_backends(arch: str | None, quick: bool) -> list[dict]:
             cmd = [sys.executable, "-m", "taichi_mas.benchmarks.backend_bench", "--arch", b, "--out", str(out)]
             r = subprocess.run(cmd + (["--quick"] if quick else []), capture_output=True, text=True)
             if r.returncode:
-                from . import vulkan
-
                 rows.append({"row": "backend_error", "backend": b, "kind": "failed",
                              "device": vulkan.device_name() if b == "vulkan" else b,
                              "error": (r.stderr.strip().splitlines() or ["?"])[-1]})
@@ -226,15 +209,11 @@ def measure_backends(arch: str | None, quick: bool) -> list[dict]:
 def measure_parallel_iterations() -> dict:
     """The GPU driver's kernels: threads per top-level loop against the items
     they touch, for the paper (31^2) and configs/large_4096.toml."""
-    from . import config
-    from .drivers.gpu import parallel_extents
-    from .simulation import batch_shape
-
     out = {"row": "parallel_iterations", "shapes": {}}
     for name in ("paper_icma05.toml", "large_4096.toml"):
         sh = batch_shape([config.load(config_path(name))], 1)
         out["shapes"][name] = {k: [{"loop": w, "threads": t, "items": n} for w, t, n in loops]
-                               for k, loops in parallel_extents(sh).items()}
+                               for k, loops in drivers.DRIVERS["gpu"].parallel_extents(sh).items()}
     return out
 
 
@@ -243,8 +222,6 @@ def measure_fast_math(arch: str | None, quick: bool) -> dict:
     paper run, a stencil pass and a Lloyd step with Taichi's fast-math off
     and on, in this run, alternating off, on, off, on (each a fresh Taichi
     runtime, compiled apart) and keeping the best of each."""
-    from .benchmarks import lloyd_bench, stencil_bench
-
     n, side = (1024, 512) if quick else (4096, 2048)
     best: dict = {}
     for fm in (False, True, False, True):
@@ -274,20 +251,17 @@ def run(quick: bool, arch: str | None, log=print) -> list[dict]:
 
     _init("f64", arch)
     env = environment()
-    from . import vulkan
 
     cpu_driver = " - Mesa's CPU Vulkan driver: a CPU's speeds, not a GPU's" if vulkan.is_lavapipe(env["device"]) else ""
     log(f"# taichi-mas bench on {env['device']} ({env['arch']}){cpu_driver}, taichi {env['versions']['taichi']}")
     add(measure_paper())
     add(measure_startup(arch))
-    from .runtime import on_gpu
 
     if on_gpu():
         # the stencil, Lloyd, control-step, fast-math and memory rows time the
         # CPU drivers' kernels, which do not run on a GPU arch; the backend
         # rows time the GPU driver on this arch and on the CPU side by side
         log(f"# on {env['arch']}: the CPU drivers' rows are left out; see the backend rows")
-        from .benchmarks import batch_bench, render_bench
 
         for r in render_bench.measure_render():
             add({"row": "render", **r})
@@ -299,7 +273,6 @@ def run(quick: bool, arch: str | None, log=print) -> list[dict]:
         for r in rows:
             r.setdefault("arch", env["arch"])
         return [{"row": "environment", **env}] + rows
-    from .benchmarks import stencil_bench
 
     sizes = (256, 1024) if quick else (256, 1024, 2048, 4096, 8192)
     for prec in ("f32", "f64"):
@@ -310,7 +283,6 @@ def run(quick: bool, arch: str | None, log=print) -> list[dict]:
             for n_sub in ((1,) if quick or n < 1024 else (1, 4, 16)):
                 r = stencil_bench.measure_stencil(n, prec, n_sub, rounds=3 if quick else 9, arch=arch)
                 add({"row": "stencil", **r})
-    from .benchmarks import lloyd_bench
 
     _init("f32", arch)
     side = 512 if quick else 2048
@@ -322,12 +294,10 @@ def run(quick: bool, arch: str | None, log=print) -> list[dict]:
         _init("f32", arch)
         add(measure_control_step(fuse_substeps=1))
         add(measure_control_step(fuse_substeps=8))
-    from .benchmarks import render_bench
 
     _init("f64", arch)
     for r in render_bench.measure_render():
         add({"row": "render", **r})
-    from .benchmarks import batch_bench
 
     _init("f64", arch)
     for r in batch_bench.measure_batch((1, 16) if quick else (1, 16, 256, 4096), arch=arch):
@@ -343,8 +313,6 @@ def run(quick: bool, arch: str | None, log=print) -> list[dict]:
         add(r)
     add(measure_parallel_iterations())
     if arch in (None, "cpu"):
-        from .benchmarks import memory_bench
-
         for r in memory_bench.measure_all((31, 2048) if quick else (31, 2048, 8192)):
             add({"row": "memory", **r})
     for r in rows:

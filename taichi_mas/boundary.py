@@ -20,8 +20,7 @@ from __future__ import annotations
 
 import math
 
-from .params import SIDES
-
+SIDES = ("x0", "x1", "y0", "y1")  # the order of the side axis of st.bc[b, side, n] (params.BOUNDARY)
 SLACK = 1e-9  # of a node spacing: a range end this close to a node holds it
 
 

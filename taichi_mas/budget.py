@@ -16,11 +16,18 @@ from __future__ import annotations
 
 import json
 import math
-import os
 from dataclasses import dataclass, field, replace
 from pathlib import Path
 
-from .config import MAX_INDEX, ConfigError, Scenario
+from . import drivers, engine as eng
+from .config import MAX_INDEX, Scenario, naming_overrides
+from .errors import BudgetError
+from .layouts import sensor_count
+from .render.animation import BUFFER_BYTES
+from .render.raster import view_size
+from .runtime import _device_name
+from .state import State, sized_shape
+
 
 REAL_BYTES = {"f32": 4, "f64": 8}
 DTYPE_BYTES = {"f64": 8, "i32": 4}
@@ -41,10 +48,6 @@ LONG_RUN_S = 600.0  # a run estimated to take longer is started with a warning
 RESULTS = Path(__file__).resolve().parent.parent / "benchmarks" / "results.json"  # a checkout's
 if not RESULTS.exists():  # an installed wheel's copy
     RESULTS = Path(__file__).resolve().parent / "benchmarks" / "results.json"
-
-
-class BudgetError(ConfigError):
-    """A run that cannot fit in this machine's memory; the message gives the need, the limit and the fix."""
 
 
 @dataclass(frozen=True)
@@ -147,28 +150,17 @@ def estimate(scenarios: Scenario | list[Scenario], precision: str = "f64", rende
     """The budget of one batch (B = len(scenarios)); render: whether the
     animation is written (None: render.enabled); checkpoint: whether the run
     saves checkpoints (`taichi-mas run --out`: taichi_mas/checkpoint.py)."""
-    from . import engine as eng
-    from .layouts import sensor_count
-    from .mobile import shape_of
-    from .simulation import SENSOR_BLOCK, Shape, State, default_chunk_steps, engine_for
-
     scs = [scenarios] if isinstance(scenarios, Scenario) else list(scenarios)
     sc = scs[0]
     B = len(scs)
     nx, ny = sc.grid.nx, sc.grid.ny
     nodes = nx * ny
     S, R = sensor_count(sc), sc.n_robots
-    name = engine_for(sc, engine)
-    chunk = max(1, chunk_steps or default_chunk_steps(sc, B, name))
+    with naming_overrides(sc):
+        name = drivers.choose(sc, engine)
+    chunk = max(1, chunk_steps or drivers.default_chunk_steps(sc, B, name))
     rb = REAL_BYTES[precision]
-    gabriel = sc.voronoi.model == "gabriel"
-    sh = Shape(B=B, nx=nx, ny=ny, n_sensors=S, n_robots=R, n_sources=max(len(s.sources) for s in scs),
-               max_src_wp=max([1 + len(x.waypoints) for s in scs for x in s.sources] or [1]),
-               n_obstacles=max(len(s.obstacles) for s in scs),
-               max_ob_wp=max([len(o.waypoints) for s in scs for o in s.obstacles] or [1]),
-               substeps=sc.substeps, gabriel=gabriel, max_overlap=min(sc.voronoi.max_overlap, max(R, 1)),
-               max_neighbours=min(sc.voronoi.max_neighbours, max(R - 1, 1)), chunk_rows=chunk,
-               precision=precision, sensors_on_nodes=False, noisy=False, **shape_of(sc))
+    sh = sized_shape(scs, chunk, precision)
     sizes = {"real": rb, **DTYPE_BYTES}
     specs = State.specs(sh)
     for name_, (_, shape) in specs.items():
@@ -178,26 +170,8 @@ def estimate(scenarios: Scenario | list[Scenario], precision: str = "f64", rende
                               f"{FIXES_32.get(name_, FIXES_32['rho'])}")
     parts = {"fields": sum(sizes[d] * math.prod(shape) for d, shape in specs.values())}
     parts["process"] = PROCESS_BYTES[name]
-    if name == "parallel" and S and R:
-        from .binning.grid import COMBINE_PARTS, SUP_SLOTS, TILE_SLOTS, tile_split
-
-        sx, sy = tile_split(S, R)
-        T = R * sx * sy
-        # the lists (cand, or gcand with Gabriel cells) and their per-entry partial sums (3 f64, a count)
-        entries = B * T * (8 if gabriel else TILE_SLOTS + 1)
-        parts["tiles"] = (4 * S + B * T * (TILE_SLOTS * 4 + 4 * 4) + entries * (3 * 8 + 4)
-                          + B * R * (SUP_SLOTS * 4 + 4 * 8 * COMBINE_PARTS + 5 * 4)
-                          + B * (4 * S if gabriel else 0) + math.ceil(S / SENSOR_BLOCK) * 32)
-    if name == "gpu":
-        from .drivers.gpu import GPUFields
-
-        parts["GPU driver's sorts"] = GPUFields.bytes(sh)
-    if name == "parallel" and sc.substeps > 1 and sc.run.fuse_substeps > 1:
-        from .stencil import MIN_BLOCK_NODES, default_strip_rows, ring_elements
-
-        if nodes >= MIN_BLOCK_NODES:  # where stencil.blocking_pays (on a CPU)
-            rows = default_strip_rows(nx, os.cpu_count())
-            parts["blocking rings"] = ring_elements(B, nx, ny, rows) * rb
+    driver_parts = drivers.DRIVERS[name].budget_parts(sc, sh)
+    parts.update(driver_parts)
     n_cols = eng.n_columns(R)
     # every row is kept on the host (sim.rows), and member 0's are joined once more for its files
     parts["rows kept"] = (B + 1) * (sc.n_steps + 1) * n_cols * 8
@@ -206,9 +180,6 @@ def estimate(scenarios: Scenario | list[Scenario], precision: str = "f64", rende
     parts["snapshots"] = n_snap * (nodes * rb + S * 12 + R * 7 * 8)
     render = sc.render.enabled if render is None else render
     if render:
-        from .render.animation import BUFFER_BYTES
-        from .render.raster import view_size
-
         rd = sc.render
         n_frames = sc.n_steps // rd.stride + 2
         nvx, nvy = view_size(nx, ny, rd.max_view)
@@ -219,7 +190,7 @@ def estimate(scenarios: Scenario | list[Scenario], precision: str = "f64", rende
         # a save holds a copy of every field it reads and the pickled bytes of
         # them at once, and pickling grows its buffer as it goes (measured:
         # a peak of 2.5x the fields), besides the rows so far (copied, pickled)
-        state = parts["fields"] + parts.get("tiles", 0) + parts.get("GPU driver's sorts", 0)
+        state = parts["fields"] + sum(driver_parts[k] for k in drivers.DRIVERS[name].checkpoint_parts if k in driver_parts)
         parts["checkpoint save"] = 3 * state + 2 * (sc.n_steps + 1) * n_cols * 8
     setup = S * 120  # positions, the bilinear stencil and their temporaries
     if sc.initial.type == "file":
@@ -279,8 +250,6 @@ def _reclaimable(cgroup: Path) -> int:
 def measured_rate(precision: str, nodes: int, substeps: int) -> tuple[float, str]:
     """Node-updates/s: the stencil rate `taichi-mas bench` measured on this CPU
     (benchmarks/results.json, the grid size nearest this one), else a stated default."""
-    from .runtime import _device_name
-
     try:
         rows = json.loads(RESULTS.read_text())
     except (OSError, ValueError):

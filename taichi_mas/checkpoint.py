@@ -31,20 +31,21 @@ import os
 import pickle
 import signal
 import time
+import warnings
 from pathlib import Path
 
 import numpy as np
-import taichi as ti
 
+from . import __version__
+from .errors import CheckpointError
+from .fields import plain_fields, rows_from_numpy, rows_to_numpy
+from .runtime import current, llvm_backend
 from .trackers import Tracker
+
 
 FORMAT = 1  # the layout of the payload; a change refuses older checkpoints
 NAME = "checkpoint.pkl"
 MAGIC = "taichi-mas checkpoint"
-
-
-class CheckpointError(Exception):
-    """A checkpoint that cannot be used: the message says why and what to do."""
 
 
 def path_in(out: Path) -> Path:
@@ -59,52 +60,19 @@ def config_digest(config: dict) -> str:
 
 # --- the fields ------------------------------------------------------------------------------
 
-def _fields_of(obj, prefix: str) -> dict:
-    """name -> Taichi field, for the plain (non-struct) fields among obj's attributes."""
-    out = {}
-    for k, v in sorted(vars(obj).items()):
-        if isinstance(v, ti.Field) and not isinstance(v, ti.StructField):
-            out[f"{prefix}{k}"] = v
-    return out
-
-
 def state_fields(sim) -> dict:
     """Every field of sim that a later step reads: the State's, and the
-    driver's own where it has them (binning's lists, the GPU driver's sorts)."""
-    from . import binning
-    from .drivers import gpu
-
-    st = sim.st
-    out = _fields_of(st, "st.")
-    if sim.engine == "parallel" and st.n_robots and st.n_sensors:
-        bn = binning.binner(st)
-        out.update(_fields_of(bn, "bn."))
-        out.update(_fields_of(bn.cs, "cs."))
-    if sim.engine == "gpu":
-        gf = gpu.fields_for(st)
-        out.update(_fields_of(gf, "gf."))
-        out.update(_fields_of(gf.cells, "gf.cells."))
-        for name in ("actuators", "sources"):
-            pts = getattr(gf, name)
-            if pts is not None:
-                out.update(_fields_of(pts, f"gf.{name}."))
-                out.update(_fields_of(pts.so, f"gf.{name}.so."))
-    return out
+    driver's own (its checkpoint_fields: binning's lists, the GPU driver's sorts)."""
+    return {**plain_fields(sim.st, "st."), **sim.driver.checkpoint_fields()}
 
 
 def _read(f) -> np.ndarray:
-    from .fields import rows_to_numpy
-    from .runtime import llvm_backend
-
     if f.shape and len(f.shape) >= 2 and not llvm_backend():
         return rows_to_numpy(f)  # a whole-field read-back overflows a Vulkan dispatch
     return f.to_numpy()
 
 
 def _write(f, a: np.ndarray) -> None:
-    from .fields import rows_from_numpy
-    from .runtime import llvm_backend
-
     if f.shape and len(f.shape) >= 2 and not llvm_backend():
         rows_from_numpy(f, a)
     else:
@@ -115,14 +83,12 @@ def _write(f, a: np.ndarray) -> None:
 
 def save(path: Path, sim, trackers, extra: dict) -> float:
     """Write sim's state and the trackers' to path, atomically; returns the seconds it took."""
-    from . import __version__
-
     t0 = time.perf_counter()
     arrays = {name: _read(f) for name, f in state_fields(sim).items()}
     payload = {
         "n": sim.n, "parity": sim.parity, "rows": [r.copy() for r in sim.rows],
         "wall_time_s": sim.wall_time_s, "fields": arrays,
-        "controller": sim.driver.hook.state() if getattr(sim.driver, "hook", None) else None,
+        "controller": sim.driver.hook.state() if sim.driver.hook else None,
         "trackers": {type(tr).__name__: tr.checkpoint_state() for tr in trackers
                      if hasattr(tr, "checkpoint_state")},
         **extra,
@@ -164,8 +130,6 @@ def read(path: Path) -> dict:
     if len(body) != header.get("bytes") or hashlib.sha256(body).hexdigest() != header.get("sha256"):
         raise CheckpointError(f"{path}: truncated or damaged ({len(body):,} of the {header.get('bytes', 0):,} bytes "
                               f"after its header, or their digest differs); nothing was loaded; {fix}")
-    from . import __version__
-
     if header.get("version") != __version__:
         raise CheckpointError(f"{path}: written by taichi-mas {header.get('version')}, this is {__version__}, "
                               f"whose numbers may differ; {fix}")
@@ -173,12 +137,8 @@ def read(path: Path) -> dict:
 
 
 def restore(sim, trackers, payload: dict) -> None:
-    """Put the payload's state into sim (compiled first, so that its warm-up
-    changes nothing restored) and into the trackers (initialized first)."""
-    from . import binning
-
-    from .runtime import current
-
+    """Put the payload's state into sim (which compiled its kernels when it
+    was built) and into the trackers (initialized first)."""
     where = payload.get("path", "the checkpoint")
     ran = (payload["ran_on"], payload["engine"])
     here = (current().arch, sim.engine)
@@ -186,11 +146,8 @@ def restore(sim, trackers, payload: dict) -> None:
         raise CheckpointError(f"{where}: the run ran on {ran[0]} with the {ran[1]} driver, and would go on here "
                               f"on {here[0]} with the {here[1]} driver, which rounds differently; resume it where "
                               "it ran (the same --arch and run.engine), or run the config again without --resume")
-    if not sim._compiled:
-        sim._warm_up()
     arrays = payload["fields"]
-    if sim.engine == "parallel" and "cs.cand" in arrays:
-        _fit_candidates(sim, arrays)
+    sim.driver.before_restore(arrays)
     have = state_fields(sim)
     if set(have) != set(arrays):
         raise CheckpointError(f"{where}: its fields ({len(arrays)}) are not this version's state layout "
@@ -201,8 +158,6 @@ def restore(sim, trackers, payload: dict) -> None:
                                   "here: another state layout; run the config again without --resume")
     for name, f in have.items():
         _write(f, arrays[name])
-    if sim.engine == "parallel" and "cs.cand" in arrays:
-        binning.binner(sim.st)  # current for this Simulation (it is: warm-up made it so)
     sim.n, sim.parity = payload["n"], payload["parity"]
     sim.rows = list(payload["rows"])
     sim.wall_time_s = payload["wall_time_s"]
@@ -212,21 +167,6 @@ def restore(sim, trackers, payload: dict) -> None:
     for tr in trackers:
         if hasattr(tr, "restore_state") and type(tr).__name__ in states:
             tr.restore_state(states[type(tr).__name__])
-
-
-def _fit_candidates(sim, arrays) -> None:
-    """The tile lists grow when a Lloyd step needs more room (binning); give
-    this run's lists the checkpoint's capacities before loading them."""
-    from . import binning
-    from .binning.binner import Candidates
-
-    st = sim.st
-    bn = binning.binner(st)
-    cs = bn.cs
-    shared = (arrays["cs.cand"].shape[0] - cs.fixed) // st.B
-    gab = arrays["cs.gcand"].shape[0] // st.B
-    if shared != cs.shared_capacity or gab != cs.gabriel_capacity:
-        bn.cs = Candidates(st.B, bn.n_tiles, shared, gab, st.gabriel)
 
 
 # --- the tracker that saves ------------------------------------------------------------------
@@ -301,7 +241,6 @@ class Checkpointer(Tracker):
             try:
                 self._save(sim)
             except (CheckpointError, OSError) as e:  # the run goes on; the next periodic saves are off
-                import warnings
 
                 warnings.warn(f"checkpoints are off for the rest of this run: {e}")
                 self.every = 0.0

@@ -6,15 +6,26 @@ import argparse
 import logging
 import os
 import sys
+import warnings
 from pathlib import Path
 
-from . import config as cfg
-from . import runtime
+from . import checkpoint as ckpt, config as cfg, runtime
+from .bench import main as bench_main
+from .budget import combine, estimate
+from .checkpoint import Interrupted
+from .configs import path as config_path
+from .errors import CheckpointError, SimulationError
+from .paper import calibrate, check_paper_config, reproduce, variants
+from .render.compare import compare, load_runs
+from .render.figures import plot_dir, scenario_from_summary
+from .runner import one_screen, run_scenario, shown_path
+from .simulation import check_run
+from .sweep import load_spec, main as sweep_main, make_batches
+from .trackers import Diverged
+
 
 def _paper_config() -> Path:
-    from .configs import path
-
-    return path("paper_icma05.toml")
+    return config_path("paper_icma05.toml")
 
 
 PAPER_CONFIG = _paper_config()
@@ -142,7 +153,6 @@ def main(argv=None) -> int:
 def _main(argv=None) -> int:
     args = build_parser().parse_args(argv)
     logging.basicConfig(level=logging.WARNING, format="%(levelname)s: %(message)s")
-    import warnings
 
     warnings.formatwarning = lambda msg, cat, *a, **k: f"warning: {msg}\n"  # one line, no source echo
     try:
@@ -157,10 +167,6 @@ def _main(argv=None) -> int:
         print("interrupted", file=sys.stderr)
         return 130
     except Exception as e:  # the run's own errors carry their fix; show them plainly
-        from .checkpoint import CheckpointError, Interrupted
-        from .simulation import SimulationError
-        from .trackers import Diverged
-
         if isinstance(e, Interrupted):  # saved; the message names the command that goes on
             print(str(e), file=sys.stderr)
             return 128 + e.signum
@@ -175,10 +181,6 @@ def _main(argv=None) -> int:
 
 def _resume(args) -> int:
     """`taichi-mas run --resume DIR`: the run of DIR/checkpoint.pkl, from where it stopped."""
-    from . import checkpoint as ckpt
-    from .render.figures import scenario_from_summary
-    from .runner import one_screen, run_scenario
-
     d = Path(args.resume)
     path = ckpt.path_in(d)
     payload = ckpt.read(path)
@@ -219,15 +221,12 @@ def _resume(args) -> int:
 def check(config: str, overrides=(), precision: str = "f64") -> str:
     """What `taichi-mas check` prints; raises ConfigError (BudgetError) for a
     config that cannot run, or cannot fit."""
-    from .budget import estimate
-
     sc = cfg.load(config, overrides)
     runtime.arch_choice()  # a bad TI_ARCH would stop `run`: say so here too
     plan = None
     if sc.sweep:
-        from .sweep import load_spec
-
         plan = load_spec(config, overrides)  # every member built and validated
+    check_run(sc)  # the driver's refusals and the controller, as `taichi-mas run` meets them
     bud = estimate(sc, precision, checkpoint=True).refuse_if_too_big()  # what `taichi-mas run` would need
     lines = [f"{config}: ok — {sc.grid.nx} x {sc.grid.ny} nodes, {sc.n_steps} steps of {sc.time.dt} s, "
              f"{sc.substeps} substep(s) each (stable bound: {sc.stable_substeps()}), "
@@ -246,18 +245,12 @@ def _budget(batches, precision: str, render: bool, checkpoint: bool = False) -> 
     """Refuse runs that cannot fit in memory, warn about very long ones, before
     any allocation: batches, each a list of scenarios, run one after another
     in this process (budget.combine); checkpoint: `run --out` saves them."""
-    import warnings
-
-    from .budget import combine, estimate
-
     bud = combine([estimate(b, precision, render=render, checkpoint=checkpoint) for b in batches]).refuse_if_too_big()
     if bud.warning():
         warnings.warn(bud.warning())
 
 
 def _dispatch(args) -> int:
-    import warnings
-
     if args.cmd == "check":
         print(check(args.config, args.overrides, args.precision))
         return 0
@@ -269,24 +262,20 @@ def _dispatch(args) -> int:
                   "interrupted run", file=sys.stderr)
             return 2
         sc = cfg.load(args.config, args.overrides)
+        check_run(sc)
         if sc.sweep:
             warnings.warn(f"{args.config} has a [sweep] table, which `taichi-mas run` ignores: running its base "
                           f"scenario only (`taichi-mas sweep {args.config} --out DIR` runs the members)")
         _budget([[sc]], args.precision, render=not args.no_render and sc.render.enabled, checkpoint=True)
         out = prepare_out(args.out or Path("out") / Path(args.config).stem)
         runtime.init(args.arch, args.precision, seed=sc.run.seed, fast_math=args.fast_math)
-        from .runner import one_screen, run_scenario
 
         res = run_scenario(sc, out, quiet=args.quiet, render=False if args.no_render else None, checkpoint=True)
         if not args.quiet:
             print(one_screen(res.summary, res.run_info, out, res.files))
         return 0
     if args.cmd == "paper":
-        from .paper import check_paper_config, reproduce, variants
-
         if args.config is None:
-            from .runner import shown_path
-
             args.config = shown_path(PAPER_CONFIG)
         sc = cfg.load(args.config, args.overrides)
         check_paper_config(sc, args.overrides)
@@ -295,8 +284,6 @@ def _dispatch(args) -> int:
             prepare_out(args.out)
         runtime.init(args.arch, args.precision, seed=sc.run.seed, fast_math=args.fast_math)
         if args.calibrate:
-            from .paper import calibrate
-
             K, trail = calibrate(sc)
             for k, r in trail:
                 print(f"K_c = {k:.6f}  final/peak = {100 * r:.3f} %")
@@ -305,8 +292,6 @@ def _dispatch(args) -> int:
         reproduce(sc, Path(args.out), quiet=args.quiet, render=not args.no_render)
         return 0
     if args.cmd == "plot":
-        from .render.figures import plot_dir
-
         runtime.init("cpu", "f64")  # the frame figures are drawn by the Taichi renderer
         try:
             paths = plot_dir(Path(args.dir))
@@ -317,8 +302,6 @@ def _dispatch(args) -> int:
             print(p)
         return 0
     if args.cmd == "compare":
-        from .render.compare import compare, load_runs
-
         try:
             runs = load_runs([Path(d) for d in args.dirs])
         except (FileNotFoundError, ValueError) as e:
@@ -330,15 +313,10 @@ def _dispatch(args) -> int:
         print((Path(args.out) / "compare.md").read_text(), end="")
         return 0
     if args.cmd == "bench":
-        from .bench import main as bench_main
-
         # a quick run must not overwrite the committed full matrix
         out = args.out or ("benchmarks/quick.json" if args.quick else "benchmarks/results.json")
         return bench_main(quick=args.quick, out=prepare_out(out, is_file=True), arch=args.arch)
     if args.cmd == "sweep":
-        from .sweep import load_spec, make_batches
-        from .sweep import main as sweep_main
-
         plan = load_spec(args.spec, args.overrides)  # a bad spec is named before the folder is made
         _budget([[m.scenario for m in bt.members] for bt in make_batches(plan.members, args.batch)],
                 args.precision, render=False)

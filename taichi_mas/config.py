@@ -7,6 +7,7 @@ naming the file, the dotted key and, for typos, the nearest valid key.
 
 from __future__ import annotations
 
+import contextlib
 import difflib
 import math
 import re
@@ -16,22 +17,17 @@ from dataclasses import dataclass, field, fields, is_dataclass, replace
 from pathlib import Path
 from typing import Any
 
+import numpy as np
+
+from .boundary import segment_nodes, side_axis
+from .errors import ConfigError
+from .layouts import group_points, robot_positions, sensor_count
+
+
 INF = math.inf
 # k dt_s (1/hx^2 + 1/hy^2) the automatic substeps keep to: below the explicit
 # scheme's limit 1/2, with a margin (docs/model.md §2)
 STABLE_NUMBER = 0.45
-
-
-class ConfigError(ValueError):
-    """A scenario config that cannot run; the message says what to change.
-
-    key: the dotted key(s) whose value is at fault (``robots.positions[2]``
-    counts as ``robots.positions.2``), so that a --set that gave one of them
-    is named instead of the file."""
-
-    def __init__(self, message: str, key: str | tuple[str, ...] = ()):
-        super().__init__(message)
-        self.keys = (key,) if isinstance(key, str) else tuple(key)
 
 
 # --- the schema -------------------------------------------------------------
@@ -224,6 +220,7 @@ class Scenario:
     run: Run = Run()
     sweep: dict = field(default_factory=dict)  # only read by `taichi-mas sweep`
     source_file: str = ""  # where it was loaded from (not a TOML key)
+    overrides: tuple[str, ...] = ()  # the --set items it was loaded with (not a TOML key), for messages
 
     # derived quantities used everywhere ------------------------------------
     @property
@@ -266,8 +263,6 @@ class Scenario:
 
     @property
     def robot_positions(self) -> tuple[tuple[float, float], ...]:
-        from .layouts import robot_positions
-
         return robot_positions(self)
 
     @property
@@ -276,7 +271,7 @@ class Scenario:
         return len(self.robots.positions) if self.robots.layout == "list" else self.robots.count
 
 
-TOP_LEVEL_NOT_KEYS = {"source_file"}
+TOP_LEVEL_NOT_KEYS = {"source_file", "overrides"}
 
 
 # --- loading ----------------------------------------------------------------
@@ -300,15 +295,25 @@ def from_dict(data: dict, overrides: typing.Sequence[str] = (), source: str = "<
     for item in overrides:
         apply_override(data, item, f"{source} --set {item}")
     sc = _build(Scenario, data, "", source)
-    sc = replace(sc, source_file=source)
-    try:
+    sc = replace(sc, source_file=source, overrides=tuple(overrides))
+    with naming_overrides(sc):
         validate(sc)
-    except ConfigError as e:
-        item = _override_at_fault(e.keys, overrides)
-        if item is None or not str(e).startswith(f"{source}: "):
-            raise
-        raise ConfigError(f"{source} --set {item}: {str(e)[len(source) + 2:]}", key=e.keys) from None
     return sc
+
+
+@contextlib.contextmanager
+def naming_overrides(sc: Scenario):
+    """Re-raise a ConfigError about sc's own file so that it names the --set
+    that gave the key at fault, where one did. Checks made when a run starts
+    (the driver's refusals, the controller's loading) use it as validate does."""
+    try:
+        yield
+    except ConfigError as e:
+        source = sc.source_file
+        item = _override_at_fault(e.keys, sc.overrides)
+        if item is None or not str(e).startswith(f"{source}: ") or f"{source} --set " in str(e):
+            raise
+        raise type(e)(f"{source} --set {item}: {str(e)[len(source) + 2:]}", key=e.keys) from None
 
 
 def _dotted(key: str) -> str:
@@ -557,8 +562,6 @@ def _inside(src, key, pt, sc: Scenario, keys=()):
 def _segments(src, sc: Scenario, name: str) -> None:
     """The segments of one side: a type, finite constants, a range inside the
     side that holds at least one node, no node in two segments (docs/model.md §3)."""
-    from .boundary import segment_nodes, side_axis
-
     axis, length, h = side_axis(sc, name)
     taken = {}  # node index -> the segment holding it
     for k, seg in enumerate(getattr(sc.boundary, name).segments):
@@ -592,10 +595,6 @@ def _segments(src, sc: Scenario, name: str) -> None:
 def _sensor_groups(src, sc: Scenario) -> None:
     """Each moving group: its sensors, its way of moving, a path that keeps
     every sensor inside the domain (docs/model.md §5.1)."""
-    import numpy as np
-
-    from .layouts import group_points
-
     for k, g in enumerate(sc.sensors.groups):
         key = f"sensors.groups.{k}"
         _choice(src, f"{key}.steer", g.steer, CHOICES["sensors.groups.*.steer"])
@@ -654,23 +653,6 @@ def _sensor_groups(src, sc: Scenario) -> None:
             _positive(src, f"{key}.k_p", g.k_p, allow_zero=True)
             _positive(src, f"{key}.k_v", g.k_v, allow_zero=True)
             _positive(src, f"{key}.a_max", g.a_max)
-
-
-def fused_refusal(sc: Scenario) -> ConfigError | None:
-    """Why run.engine = 'fused' cannot run sc, or None: its one kernel runs
-    whole steps, each member's apart (docs/model.md §5.1, §14)."""
-    from .layouts import sensors_move
-
-    s = sc.source_file or sc.name
-    fix = "use run.engine = 'auto' (the parallel driver on a CPU, the GPU driver on a GPU)"
-    if sc.control.controller:
-        return ConfigError(f"{s}: run.engine = 'fused' runs whole steps in one kernel and cannot stop mid-step for "
-                           f"control.controller; {fix}", key=("run.engine", "control.controller"))
-    if sensors_move(sc):
-        return ConfigError(f"{s}: run.engine = 'fused' runs each member's steps apart, and moving sensors "
-                           f"(sensors.groups) are shared by the batch and move once a step for all of it; {fix}",
-                           key=("run.engine", "sensors.groups"))
-    return None
 
 
 def validate(sc: Scenario) -> None:
@@ -750,7 +732,6 @@ def validate(sc: Scenario) -> None:
     _int_range(s, "sensors.ny", se.ny, 1)
     _int_range(s, "sensors.stride", se.stride, 1)
     _int_range(s, "sensors.noise_seed", se.noise_seed, 0, why=" (a 32-bit seed)")
-    from .layouts import sensor_count
 
     if sensor_count(sc) > MAX_INDEX // 4:
         raise ConfigError(f"{s}: {sensor_count(sc):,} sensors are too many for 32-bit field indices (at most "
@@ -803,9 +784,6 @@ def validate(sc: Scenario) -> None:
             raise ConfigError(f"{s}: control.controller replaces the CVT law (targets and release rates); "
                               f"control.mode = {c.mode!r} would drop it: leave control.mode = 'cvt'",
                               key=("control.controller", "control.mode"))
-        from .controllers import load_class
-
-        load_class(sc)
     elif c.params:
         raise ConfigError(f"{s}: control.params is for control.controller, which is not set", key="control.params")
     v = sc.voronoi
@@ -845,8 +823,6 @@ def validate(sc: Scenario) -> None:
     if not 2 <= rd.palette_colors <= 256:
         raise ConfigError(f"{s}: render.palette_colors must be in 2..256", key=f"render.palette_colors")
     _choice(s, "run.engine", sc.run.engine, CHOICES["run.engine"])
-    if sc.run.engine == "fused" and (refusal := fused_refusal(sc)) is not None:
-        raise refusal
     _int_range(s, "run.fuse_substeps", sc.run.fuse_substeps, 1, 16)
     _int_range(s, "run.chunk_steps", sc.run.chunk_steps, 0, 10 ** 6, " (0 = automatic)")
     _int_range(s, "run.seed", sc.run.seed, 0, MAX_INDEX, " (Taichi's 32-bit seed)")
@@ -857,7 +833,7 @@ def to_dict(sc: Scenario) -> dict:
     """The config in full, as JSON-friendly data (inf becomes the string 'inf')."""
     def conv(x):
         if is_dataclass(x):
-            return {f.name: conv(getattr(x, f.name)) for f in fields(x)}
+            return {f.name: conv(getattr(x, f.name)) for f in fields(x) if f.name != "overrides"}
         if isinstance(x, (tuple, list)):
             return [conv(v) for v in x]
         if isinstance(x, dict):
@@ -868,5 +844,5 @@ def to_dict(sc: Scenario) -> dict:
     return conv(sc)
 
 
-__all__ = ["Scenario", "ConfigError", "load", "from_dict", "validate", "to_dict", "apply_override",
+__all__ = ["Scenario", "ConfigError", "load", "from_dict", "validate", "to_dict", "apply_override", "naming_overrides",
            "schema_type"]

@@ -30,8 +30,10 @@ from pathlib import Path
 
 import numpy as np
 
-from .config import ConfigError
-from .simulation import SimulationError
+from .engine import set_own_release
+from .errors import CheckpointError, ConfigError, SimulationError
+from .layouts import sensor_positions
+from .mobile import positions, set_targets, steered
 
 
 @dataclass(frozen=True)
@@ -141,11 +143,9 @@ class Hook:
         self.domain = (sc.grid.Lx, sc.grid.Ly)
         self.K_c = np.array([s.control.K_c for s in scs])
         self.band = np.array([[s.sensors.safe_min, s.sensors.safe_max] for s in scs])
-        from .layouts import sensor_positions
 
         self.sensor_xy = np.array(sensor_positions(sc), dtype=np.float64).reshape(-1, 2)  # the batch's (BATCH_RULE)
         self.moving = sim.shape.moving_sensors
-        from .mobile import steered
 
         self.steered = steered(sc)
         self.held = None  # (B, R) release rates from update, until the next one
@@ -192,8 +192,6 @@ class Hook:
 
     @staticmethod
     def _sensors(st) -> np.ndarray:
-        from .mobile import positions
-
         return positions(st)
 
     def _due(self, n: int) -> np.ndarray:
@@ -328,14 +326,10 @@ class Hook:
             st.release.from_numpy(u)
             self._own_release(st, True)
         if sensors is not None:
-            from .mobile import set_targets
-
             set_targets(st, sensors)
 
     def _own_release(self, st, on: bool) -> None:
         if self._owned != on:
-            from .engine import set_own_release
-
             set_own_release(st, 1 if on else 0)
             self._owned = on
 
@@ -353,8 +347,6 @@ class Hook:
                                   "run.checkpoint_every = 0") from None
 
     def restore(self, blob: bytes, st) -> None:
-        from .checkpoint import CheckpointError
-
         try:
             d = pickle.loads(blob)
         except Exception as e:

@@ -18,6 +18,9 @@ in a tree of their own, so no field shares a tree with one of another size.
 
 import taichi as ti
 
+from .params import struct_type
+from .runtime import llvm_backend
+
 
 def _size(dtype) -> int:
     return {ti.f64: 8, ti.i64: 8, ti.u64: 8, ti.f32: 4, ti.i32: 4, ti.u32: 4}.get(dtype, 1)
@@ -35,8 +38,6 @@ class Group:
 
     def struct(self, decl, dtype, shape):
         """A struct field of one element type (params.struct_type), members side by side."""
-        from .params import struct_type
-
         f = struct_type(decl, dtype).field()
         self._pending.append((_size(dtype), len(self._pending), f, tuple(shape)))
         return f
@@ -48,8 +49,6 @@ class Group:
         one tree still overlapped an f64 field with an i32 one on Vulkan).
         Elsewhere Taichi's root tree in declaration order, as before: a tree of
         its own is compiled apart, which cost a CPU start-up 10 ms."""
-        from .runtime import llvm_backend
-
         if llvm_backend():  # Taichi's root tree, as ti.field(shape=...) would: built with the first launch
             for _, _, f, shape in self._pending:
                 members = list(f.field_dict.values()) if isinstance(f, ti.StructField) else [f]
@@ -92,3 +91,12 @@ def rows_from_numpy(f: ti.template(), a: ti.types.ndarray()):
     for i in range(f.shape[0]):
         for j in range(f.shape[1]):
             f[i, j] = a[i, j]
+
+
+def plain_fields(obj, prefix: str) -> dict:
+    """name -> Taichi field, for the plain (non-struct) fields among obj's attributes."""
+    out = {}
+    for k, v in sorted(vars(obj).items()):
+        if isinstance(v, ti.Field) and not isinstance(v, ti.StructField):
+            out[f"{prefix}{k}"] = v
+    return out

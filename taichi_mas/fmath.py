@@ -25,6 +25,9 @@ import math
 
 import taichi as ti
 
+from .runtime import llvm_backend
+
+
 LN2_HI = 6.93147180369123816490e-01  # ln 2 rounded to 32 significant bits
 LN2_LO = 1.90821492927058770002e-10  # ln 2 - LN2_HI
 INV_LN2 = 1.44269504088896338700e+00
@@ -45,8 +48,6 @@ LOG_C = tuple(2.0 / (2 * k + 1) for k in range(1, LOG_TERMS + 1))
 
 def native() -> bool:
     """The backend has f64 transcendentals (LLVM: CPU, CUDA); read when a kernel compiles."""
-    from .runtime import llvm_backend
-
     return llvm_backend()
 
 

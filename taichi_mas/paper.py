@@ -19,9 +19,11 @@ from pathlib import Path
 import numpy as np
 
 from . import engine
-from .config import ConfigError, Scenario
+from .config import ConfigError, Scenario, _override_at_fault
 from .metrics import write_json
+from .render.figures import plot_dir
 from .runner import run_scenario, shown_path
+
 
 TARGET_FINAL_OVER_PEAK = 0.34  # paper Sec. V, Fig. 8
 PAPER_T = 5.0  # the paper's runs end at t = 5 s, and its claims are about 1..5 s
@@ -30,8 +32,6 @@ PAPER_T = 5.0  # the paper's runs end at t = 5 s, and its claims are about 1..5 
 def check_paper_config(sc: Scenario, overrides=()) -> None:
     """The report compares with the paper's Sec. V: the runs must cover its
     times, its source, its robots 3 and 4 and its obstacle."""
-    from .config import _override_at_fault
-
     def refuse(msg, keys):
         item = _override_at_fault(keys, overrides)
         where = f"{sc.source_file} --set {item}" if item else sc.source_file or sc.name
@@ -233,8 +233,6 @@ def reproduce(sc: Scenario, out: Path, quiet: bool = False, render: bool = True)
     (out / "report.md").write_text(md)
     write_json(out / "claims.json", table)
     if render:
-        from .render.figures import plot_dir
-
         figs = plot_dir(out)
         if not quiet:
             print(f"figures: {', '.join(p.name for p in figs)}")

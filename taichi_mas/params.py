@@ -27,6 +27,8 @@ import enum
 import numpy as np
 import taichi as ti
 
+from .boundary import SIDES, closed, conditions
+
 
 class Mode(enum.IntEnum):
     """control.mode (docs/model.md §8), as ``ipar[b].mode``."""
@@ -44,7 +46,6 @@ class Overflow(enum.IntFlag):
 
 
 MODES = {m.name.lower(): int(m) for m in Mode}
-SIDES = ("x0", "x1", "y0", "y1")  # the side axis of st.bc[b, side, n]
 X0, X1, Y0, Y1 = range(4)
 
 # --- the declarations: member names, each a scalar ------------------------------
@@ -125,8 +126,6 @@ def member_tables(sc, real: Table, ints: Table, bc: Table, b: int) -> None:
     real[b, "dt_s"] = sc.time.dt / sc.substeps
     real[b, "hx"], real[b, "hy"] = sc.hx, sc.hy
     real[b, "lx"], real[b, "ly"] = sc.grid.Lx, sc.grid.Ly
-    from .boundary import closed, conditions
-
     for k, name in enumerate(SIDES):
         rows = np.array(conditions(sc, name), dtype=np.float64)  # (nodes, 4): Dirichlet flag 1.0/0.0, C, C1, C2
         at = (b, k, slice(0, len(rows)))

@@ -9,12 +9,12 @@ from pathlib import Path
 
 import numpy as np
 
-from . import config as cfg
-from . import metrics
+from . import checkpoint as ckpt, config as cfg, metrics
 from .layouts import sensor_positions, source_positions
+from .render.animation import FrameRecorder
 from .runtime import current, versions
 from .simulation import Simulation
-from .trackers import Progress, Snapshots, default_trackers
+from .trackers import Progress, Snapshots, default_trackers, update_count
 
 
 @dataclass
@@ -113,29 +113,22 @@ def run_scenario(sc: cfg.Scenario, out: str | Path | None = None, quiet: bool = 
     render = sc.render.enabled if render is None else render
     frames = None
     if render and out is not None:
-        from .render.animation import FrameRecorder
-
         bar = next(t for t in trackers if isinstance(t, Progress))
         frames = FrameRecorder(sc, Path(out), quiet=quiet, progress=bar)
         trackers.append(frames)
     trackers.extend(extra_trackers)
     ck = None
     if (checkpoint or resume is not None) and out is not None:
-        from . import checkpoint as ckpt
-
         config = cfg.to_dict(sc)
         extra = {"config": config, "config_sha256": ckpt.config_digest(config), "source_file": sc.source_file,
                  "precision": current().precision, "arch": current().requested_arch, "ran_on": current().arch,
                  "fast_math": current().fast_math, "engine": sim.engine}
         extra["render"] = frames is not None
-        from .trackers import update_count
 
         ck = ckpt.Checkpointer(Path(out), sc.run.checkpoint_every, list(trackers), extra, n_updates=update_count(sim))
         trackers.append(ck)  # last: the others have handled a stop before it is saved
     t0 = time.perf_counter()
     def load_checkpoint():
-        from . import checkpoint as ckpt
-
         ckpt.restore(sim, trackers, resume)
     try:
         sim.run(trackers, restore=load_checkpoint if resume is not None else None)

@@ -3,13 +3,20 @@
 from __future__ import annotations
 
 import contextlib
+import ctypes.util
 import io
 import logging
 import os
 import platform
+import subprocess
 import sys
 import warnings
 from dataclasses import dataclass
+
+import numpy as np
+
+from . import __version__, vulkan
+
 
 log = logging.getLogger("taichi_mas")
 
@@ -77,8 +84,6 @@ def static_loop_cap() -> int:
     """The largest loop of compile-time size a kernel may have on the running
     arch: Vulkan's dispatch limit there (taichi_mas/vulkan.py), else 2^31 - 1."""
     if _current is not None and _current.arch == "vulkan":
-        from . import vulkan
-
         return vulkan.static_loop_cap(_current.device)
     return 2 ** 31 - 1
 
@@ -121,7 +126,6 @@ def init(arch: str | None = None, precision: str = "f64", seed: int = 0,
     env = os.environ.get("TI_ARCH")
     where = f"--arch {arch}" if arch or not env else f"TI_ARCH={env}"  # what a message names
     arch = arch_choice(arch, pop=True)  # Taichi reads TI_ARCH too, and knows no "cpu" or "gpu"
-    from . import vulkan
 
     if arch == "vulkan" and not vulkan.devices():
         raise ArchError(f"{where}: no Vulkan device found; install a Vulkan driver (Mesa's CPU driver: "
@@ -224,8 +228,6 @@ def _plain_source_positions(ti) -> None:
 
 
 def _has_library(name: str) -> bool:
-    import ctypes.util
-
     return ctypes.util.find_library(name) is not None
 
 
@@ -246,13 +248,9 @@ def _device_name(arch: str) -> str:
             pass
         return f"{cpu} ({os.cpu_count()} threads)"
     if arch == "vulkan":
-        from . import vulkan
-
         return vulkan.device_name() or "vulkan device"
     if arch == "cuda":
         try:
-            import subprocess
-
             out = subprocess.run(["nvidia-smi", "--query-gpu=name", "--format=csv,noheader"],
                                  capture_output=True, text=True, timeout=10)
             return out.stdout.strip().splitlines()[0]
@@ -262,10 +260,8 @@ def _device_name(arch: str) -> str:
 
 
 def versions() -> dict:
-    import numpy as np
     import taichi as ti
 
-    from . import __version__
 
     return {"taichi_mas": __version__, "taichi": ".".join(map(str, ti.__version__)),
             "numpy": np.__version__, "python": sys.version.split()[0],

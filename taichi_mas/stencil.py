@@ -40,7 +40,8 @@ import weakref
 import taichi as ti
 
 from . import diffusion, engine
-from .runtime import taichi_config
+from .runtime import cache, taichi_config
+
 
 W = 8  # nodes per vector block of the inner loop (one AVX2 register of f32)
 K_MAX = 16  # most substeps fused in one pass; sizes the ring buffers
@@ -475,8 +476,6 @@ def fused_pass(st: ti.template(), bl: ti.template(), src: ti.i32, dst: ti.i32, k
 
 def _blockings() -> "weakref.WeakKeyDictionary":
     """State -> its Blocking scratch, for this Taichi runtime (runtime.cache)."""
-    from .runtime import cache
-
     return cache("blocking", weakref.WeakKeyDictionary)
 
 

@@ -12,12 +12,15 @@ steps, so a tracker never forces a launch per step.
 
 from __future__ import annotations
 
+import os
 import sys
 import time
 
 import numpy as np
 
 from . import engine
+from .layouts import obstacle_positions
+from .mobile import positions
 
 
 class Tracker:
@@ -113,8 +116,6 @@ class Progress(Tracker):
 
 
 def _ci() -> bool:
-    import os
-
     return bool(os.environ.get("CI"))
 
 
@@ -177,9 +178,6 @@ class Snapshots(Tracker):
 def capture(sim, b: int = 0) -> dict:
     """The state of member b now, as NumPy arrays (a copy; never on the hot path)."""
     rob = sim.robots()
-    from .layouts import obstacle_positions
-    from .mobile import positions
-
     sc = sim.scenarios[b]
     out = {
         "t": sim.t,

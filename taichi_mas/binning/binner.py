@@ -7,8 +7,8 @@ import weakref
 import numpy as np
 import taichi as ti
 
-from .. import engine
-from .. import params as I
+from .. import engine, params as I
+from ..runtime import cache
 from .grid import COMBINE_PARTS, GEOMETRY, GRID, SUP_SLOTS, TILE_SLOTS, tile_split
 from .kernels import assign, cell_sums, prepare, sensor_box, sort_sensors
 
@@ -129,8 +129,6 @@ class Binner:
 
 def _binners() -> "weakref.WeakKeyDictionary":
     """State -> its Binner, for this Taichi runtime (runtime.cache)."""
-    from ..runtime import cache
-
     return cache("binners", weakref.WeakKeyDictionary)
 
 

@@ -10,10 +10,12 @@ per-item functions of :mod:`taichi_mas.engine`, :mod:`taichi_mas.cells` and
 
 import taichi as ti
 
-from .. import cells, diffusion
-from .. import params as I
+from .. import cells, diffusion, params as I
 from ..engine import (C_MASS, C_UNAVOIDABLE, SPREAD, add_sources, close_robot, close_step, control_due, field_mass,
                       is_active, ledger_step, robot_step, write_row)
+from ..errors import ConfigError
+from ..layouts import sensors_move
+from .base import Driver
 
 
 @ti.func
@@ -124,16 +126,30 @@ def advance_fused(st: ti.template(), n0: ti.i32, n_steps: ti.i32, p0: ti.i32, ob
                 advance_member(st, tb // SPREAD, n0, n_steps, p0, observe_last)
 
 
-class FusedDriver:
+class FusedDriver(Driver):
     name = "fused"
     runs_on_gpu = False  # one thread per member runs whole steps: a GPU would idle, lavapipe cuts it short
+    default_chunk_steps = 2500  # a whole paper run per launch
 
-    def __init__(self, sim):
-        self.sim = sim
+    @classmethod
+    def refusal(cls, sc) -> ConfigError | None:
+        """Why this driver cannot run sc, or None: its one kernel runs whole
+        steps, each member's apart (docs/model.md §5.1, §14)."""
+        s = sc.source_file or sc.name
+        fix = "use run.engine = 'auto' (the parallel driver on a CPU, the GPU driver on a GPU)"
+        if sc.control.controller:
+            return ConfigError(f"{s}: run.engine = 'fused' runs whole steps in one kernel and cannot stop mid-step "
+                               f"for control.controller; {fix}", key=("run.engine", "control.controller"))
+        if sensors_move(sc):
+            return ConfigError(f"{s}: run.engine = 'fused' runs each member's steps apart, and moving sensors "
+                               f"(sensors.groups) are shared by the batch and move once a step for all of it; {fix}",
+                               key=("run.engine", "sensors.groups"))
+        return None
 
     def warm_up(self, parity: int) -> None:
+        """Compile the one kernel that advance and observe launch."""
         st = self.sim.st
-        advance_fused(st, 0, 0, parity, 0, st.B == 1)
+        advance_fused(st, 0, 0, parity, 0, st.B == 1)  # no step: compiles, runs nothing
 
     def advance(self, n0: int, n_steps: int, parity: int, observe_last: bool) -> None:
         st = self.sim.st

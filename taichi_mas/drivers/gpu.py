@@ -30,12 +30,17 @@ without a GPU); where the arch is a GPU, ``run.engine = "auto"`` picks it
 """
 
 
+import weakref
+
 import taichi as ti
 
-from .. import cells, diffusion, engine
-from .. import params as I
+from .. import cells, diffusion, engine, params as I, runtime, vulkan
+from ..engine import FAN, fan_levels
+from ..errors import SimulationError
+from ..fields import Group, plain_fields
 from ..motion import vec2
-from ..runtime import static_loop_cap
+from ..runtime import cache, static_loop_cap
+from ..step import At
 from . import prims
 from .parallel import ParallelDriver
 
@@ -56,8 +61,6 @@ class GPUFields:
     """
 
     def __init__(self, st):
-        from ..fields import Group
-
         g = Group()
         B, S, R = st.B, st.n_sensors, st.n_robots
         n = max(S * (st.max_overlap if st.gabriel else 1), 1)
@@ -110,10 +113,6 @@ class Points:
 
 def fields_for(st) -> GPUFields:
     """The GPUFields of st, built once per State (runtime.cache)."""
-    import weakref
-
-    from ..runtime import cache
-
     table = cache("gpu_fields", weakref.WeakKeyDictionary)
     gf = table.get(st)
     if gf is None:
@@ -471,16 +470,36 @@ class GPUDriver(ParallelDriver):
 
     name = "gpu"
     runs_on_gpu = True
+    checkpoint_parts = ("GPU driver's sorts",)
+
+    @classmethod
+    def budget_parts(cls, sc, sh) -> dict[str, int]:
+        return {"GPU driver's sorts": GPUFields.bytes(sh)}
+
+    def checkpoint_fields(self) -> dict:
+        """The sorts and tree sums (GPUFields) and the points' sorts where it has them."""
+        gf = fields_for(self.sim.st)
+        out = {**plain_fields(gf, "gf."), **plain_fields(gf.cells, "gf.cells.")}
+        for name in ("actuators", "sources"):
+            pts = getattr(gf, name)
+            if pts is not None:
+                out.update(plain_fields(pts, f"gf.{name}."))
+                out.update(plain_fields(pts.so, f"gf.{name}.so."))
+        return out
+
+    def before_restore(self, arrays: dict) -> None:
+        pass  # the GPU driver's fields never grow
+
+    @staticmethod
+    def parallel_extents(sh) -> dict:
+        """The top-level loops of a step's kernels (:func:`parallel_extents`), for the bench."""
+        return parallel_extents(sh)
 
     def __init__(self, sim):
         super().__init__(sim)
-        from .. import runtime, vulkan
-
         rt = runtime.current()
         need = serial_iterations(sim.shape)
         if rt.arch == "vulkan" and vulkan.is_lavapipe(rt.device) and need > vulkan.LAVAPIPE_MAX_ITERATIONS:
-            from ..simulation import SimulationError
-
             raise SimulationError(
                 f"{sim.scenarios[0].source_file or sim.scenarios[0].name}: on Mesa's CPU Vulkan driver (lavapipe) "
                 f"a thread stops after {vulkan.LAVAPIPE_MAX_ITERATIONS:,} loop iterations, and this run's "
@@ -488,44 +507,39 @@ class GPUDriver(ParallelDriver):
                 "robots); use --arch cpu or a GPU, or fewer robots (robots.count) or sensors (sensors.nx, "
                 "sensors.ny, sensors.stride)")
 
-    def read(self, st, n: int, p: int) -> None:
-        read_sensors(st, n, p, st.B * st.n_sensors)
-
     def warm_up(self, parity: int) -> None:
         self.gf = fields_for(self.sim.st)
         self.schedule = engine.control_schedule(self.sim.st)
         super().warm_up(parity)
 
-    def update_cells(self, st, n: int) -> None:
-        """Item 2 where due, and every step each cell's reading sum (at step -1
+    def read(self, st, at: At) -> None:
+        read_sensors(st, at.n, at.p, st.B * st.n_sensors)
+
+    def update_cells(self, st, at: At) -> None:
+        """Items 2-3 where due, and every step each cell's reading sum (at step -1
         no update is due: it compiles the sort and sums the cells)."""
         if st.n_robots == 0:
             return
         if st.n_sensors == 0:
-            empty_cells(st, n)
+            empty_cells(st, at.n)
             return
-        if n < 0 or engine.due_any(self.schedule, n):
-            sort_cells(st, self.gf, n, st.B * st.n_sensors)
-        cell_sums(st, self.gf, n, st.B * st.n_robots * self.gf.parts.shape[2])
+        if at.n < 0 or engine.due_any(self.schedule, at.n):
+            sort_cells(st, self.gf, at.n, st.B * st.n_sensors)
+        cell_sums(st, self.gf, at.n, st.B * st.n_robots * self.gf.parts.shape[2])
 
-    def record(self, st, n: int, p: int, row: int) -> None:
-        record(st, self.gf, n, p, row, st.B * engine.fan_levels(st.nx * st.ny)[1])
+    def record(self, st, at: At) -> None:
+        record(st, self.gf, at.n, at.p, at.row, st.B * engine.fan_levels(st.nx * st.ny)[1])
 
-    def close_step(self, st) -> None:
+    def close_step(self, st, at: At) -> None:
         close_step(st, self.gf)
 
-    def warm_field(self, st, p: int) -> None:
-        if self.gf.actuators is not None:
-            sort_actuators(st, self.gf)
-        substep(st, self.gf, p, 0.0, st.B * st.nx * st.ny)
-
-    def advance_field(self, st, p: int, t: float, s: int, dt_s: float) -> None:
-        """Item 4: the actuators' shares sorted (where they are many), then
+    def advance_field(self, st, at: At) -> None:
+        """Item 5: the actuators' shares sorted (where they are many), then
         one launch per substep."""
         if self.gf.actuators is not None:
             sort_actuators(st, self.gf)
-        for sub in range(s):
-            substep(st, self.gf, (p + sub) % 2, t + sub * dt_s, st.B * st.nx * st.ny)
+        for sub in range(at.substeps):
+            substep(st, self.gf, (at.p + sub) % 2, at.t + sub * at.dt_s, st.B * st.nx * st.ny)
 
 
 def parallel_extents(sh) -> dict[str, list[tuple[str, int, int]]]:
@@ -533,8 +547,6 @@ def parallel_extents(sh) -> dict[str, list[tuple[str, int, int]]]:
     written above and in prims.py: (what a thread does, how many threads,
     how many items the loop reads). A GPU wants at least items / 64
     threads in every loop. For the bench's parallel-iterations row."""
-    from ..engine import FAN, fan_levels
-
     B, S, R = sh.B, sh.n_sensors, sh.n_robots
     nodes = B * sh.nx * sh.ny
     pairs = max(S * (sh.max_overlap if sh.gabriel else 1), 1)

@@ -2,101 +2,139 @@
 parallel over (member, row), (member, sensor) or (member, robot). Large grids
 use it. The order of a step (docs/model.md §11):
 
-1. read the sensors (:func:`engine.read_parallel`);
-2. when due, the cells and centroids (:func:`binning.update_cells`); with
-   control.controller, the controller's targets and release rates
-   (:class:`controllers.Hook`, Python, once for the whole batch);
-3. the release rates and the row of step n (:func:`engine.record_parallel`);
-4. the field's substeps with sources and actuators (:func:`stencil.advance_field`);
-5. the step's terms into the ledger (:func:`engine.close_step_parallel`);
-6. the robots and obstacles (:func:`engine.robots_parallel`), and moving
-   sensors (:func:`mobile.move`).
+the phases of taichi_mas.step, each a method below:
+
+- read: the sensors (:func:`engine.read_parallel`);
+- update_cells: when due, the cells and centroids, and every step each
+  cell's reading sum (:func:`binning.update_cells`);
+- control: with control.controller, the controller's targets and release
+  rates (:class:`controllers.Hook`, Python, once for the whole batch);
+- record: the release rates and the row of step n (:func:`engine.record_parallel`);
+- advance_field: the field's substeps with sources and actuators (:func:`stencil.advance_field`);
+- close_step: the step's terms into the ledger (:func:`engine.close_step_parallel`);
+- move: the robots and obstacles (:func:`engine.robots_parallel`), and moving
+  sensors (:func:`mobile.move`).
 """
 
 from __future__ import annotations
 
+import math
+import os
+
 from .. import binning, engine, mobile, stencil
+from ..binning.binner import Candidates
+from ..binning.grid import COMBINE_PARTS, SUP_SLOTS, TILE_SLOTS, tile_split
+from ..controllers import Hook
+from ..fields import plain_fields
+from ..state import SENSOR_BLOCK
+from ..step import WARM_STEP, At, run_step
+from .base import Driver
 
 
-class ParallelDriver:
+class ParallelDriver(Driver):
     """The order of a step as launches (advance); each item is a method a
     subclass may replace (the GPU driver replaces items 1-4)."""
 
     name = "parallel"
     runs_on_gpu = False  # CPU-tuned: row pairs per thread, temporal blocking, a tile's sensors a thread
+    checkpoint_parts = ("tiles",)
 
     def __init__(self, sim):
-        self.sim = sim
+        super().__init__(sim)
         self.fuse_substeps = sim.scenarios[0].run.fuse_substeps  # shared by the batch (BATCH_RULE)
-        self.hook = None
-        if sim.scenarios[0].control.controller:
-            from ..controllers import Hook
+        self.hook = Hook(sim) if sim.scenarios[0].control.controller else None
 
-            self.hook = Hook(sim)
+    @classmethod
+    def budget_parts(cls, sc, sh) -> dict[str, int]:
+        """The Lloyd step's tiles (binning) and the temporal-blocking rings (stencil)."""
+        parts = {}
+        B, S, R = sh.B, sh.n_sensors, sh.n_robots
+        if S and R:
+            sx, sy = tile_split(S, R)
+            T = R * sx * sy
+            # the lists (cand, or gcand with Gabriel cells) and their per-entry partial sums (3 f64, a count)
+            entries = B * T * (8 if sh.gabriel else TILE_SLOTS + 1)
+            parts["tiles"] = (4 * S + B * T * (TILE_SLOTS * 4 + 4 * 4) + entries * (3 * 8 + 4)
+                              + B * R * (SUP_SLOTS * 4 + 4 * 8 * COMBINE_PARTS + 5 * 4)
+                              + B * (4 * S if sh.gabriel else 0) + math.ceil(S / SENSOR_BLOCK) * 32)
+        if sh.substeps > 1 and sc.run.fuse_substeps > 1 and sh.nx * sh.ny >= stencil.MIN_BLOCK_NODES:
+            rows = stencil.default_strip_rows(sh.nx, os.cpu_count())  # where stencil.blocking_pays (on a CPU)
+            parts["blocking rings"] = stencil.ring_elements(B, sh.nx, sh.ny, rows) * (4 if sh.precision == "f32" else 8)
+        return parts
+
+    def checkpoint_fields(self) -> dict:
+        """The Lloyd step's grid and tile lists (binning), where it has them."""
+        st = self.sim.st
+        if not (st.n_robots and st.n_sensors):
+            return {}
+        bn = binning.binner(st)
+        return {**plain_fields(bn, "bn."), **plain_fields(bn.cs, "cs.")}
+
+    def before_restore(self, arrays: dict) -> None:
+        """The tile lists grow when a Lloyd step needs more room (binning); give
+        this run's lists the checkpoint's capacities before loading them."""
+        if "cs.cand" not in arrays:
+            return
+        st = self.sim.st
+        bn = binning.binner(st)
+        cs = bn.cs
+        shared = (arrays["cs.cand"].shape[0] - cs.fixed) // st.B
+        gab = arrays["cs.gcand"].shape[0] // st.B
+        if shared != cs.shared_capacity or gab != cs.gabriel_capacity:
+            bn.cs = Candidates(st.B, bn.n_tiles, shared, gab, st.gabriel)
 
     def warm_up(self, parity: int) -> None:
-        """Step -1 is before any reaction step, so no robot moves or releases
-        and no cell update is due; the substep writes only the scratch parity
-        of rho, which the next substep overwrites."""
-        st = self.sim.st
-        self.read(st, -1, parity)
-        self.update_cells(st, -1)
-        self.record(st, -1, parity, 0)
-        self.warm_field(st, parity)
-        self.move_robots(st, -1, 0)
-        if st.moving_sensors:
-            mobile.move(st, -1, 1)  # dry: compiles, moves nothing
+        """The phases of a step (taichi_mas.step) at step -1: the very
+        launches of advance (the field moves; the Simulation sets it up again)."""
+        run_step(self, self.sim.st, self._at(WARM_STEP, parity, 0))
 
     def advance(self, n0: int, n_steps: int, parity: int, observe_last: bool) -> None:
-        sim = self.sim
-        st, s = sim.st, sim.shape.substeps
-        dt = sim.scenarios[0].time.dt
+        st, s = self.sim.st, self.sim.shape.substeps
         for k in range(n_steps + int(observe_last)):
-            n = n0 + k
-            p = (parity + k * s) % 2
-            self.read(st, n, p)
-            self.update_cells(st, n)
-            if self.hook is not None:
-                self.hook.control(st, n)
-            self.record(st, n, p, k)
-            if k == n_steps:
-                break
-            self.advance_field(st, p, n * dt, s, dt / s)
-            self.close_step(st)
-            self.move_robots(st, n, k)
-            if st.moving_sensors:
-                mobile.move(st, n, 0)
+            run_step(self, st, self._at(n0 + k, (parity + k * s) % 2, k), observe_only=k == n_steps)
 
     def observe(self, n: int, parity: int) -> None:
         self.advance(n, 0, parity, True)
 
-    def read(self, st, n: int, p: int) -> None:
+    def _at(self, n: int, p: int, row: int) -> At:
+        dt, s = self.sim.scenarios[0].time.dt, self.sim.shape.substeps
+        return At(n=n, p=p, row=row, t=n * dt, substeps=s, dt_s=dt / s)
+
+    # --- the phases (taichi_mas.step.PHASES)
+
+    def read(self, st, at: At) -> None:
         """Item 1: every sensor, a block of them a thread, the block sums kept."""
-        engine.read_parallel(st, n, p)
+        engine.read_parallel(st, at.n, at.p)
 
-    def record(self, st, n: int, p: int, row: int) -> None:
+    def update_cells(self, st, at: At) -> None:
+        """Items 2-3 where due: the tiled Lloyd step (binning); at step -1 it
+        compiles the update and sums the cells."""
+        if at.n < 0:
+            binning.warm_up(st)
+        else:
+            binning.update_cells(st, at.n)
+
+    def control(self, st, at: At) -> None:
+        """control.controller's targets and rates where one is set (Python,
+        which does nothing at step -1)."""
+        if self.hook is not None:
+            self.hook.control(st, at.n)
+
+    def record(self, st, at: At) -> None:
         """Items 3-4: the release rates and the row, the sums combined in order."""
-        engine.record_parallel(st, n, p, row)
+        engine.record_parallel(st, at.n, at.p, at.row)
 
-    def close_step(self, st) -> None:
+    def advance_field(self, st, at: At) -> None:
+        """Item 5: the substeps from parity p at t_n, blocked where it pays (stencil)."""
+        stencil.advance_field(st, at.p, at.t, at.substeps, at.dt_s, fuse_substeps=self.fuse_substeps)
+
+    def close_step(self, st, at: At) -> None:
         """Item 5 (docs/model.md §13): the step's terms into the ledger's books."""
         engine.close_step_parallel(st)
 
-    def move_robots(self, st, n: int, row: int) -> None:
-        """Item 6, a robot a thread."""
-        engine.robots_parallel(st, n, row)
-
-    def update_cells(self, st, n: int) -> None:
-        """Item 2 where due: the tiled Lloyd step (binning)."""
-        if n < 0:
-            binning.warm_up(st)
-        else:
-            binning.update_cells(st, n)
-
-    def warm_field(self, st, p: int) -> None:
-        """A substep that writes only the scratch parity 1-p (at step -1 no actuator releases)."""
-        engine.substep_parallel(st, p, 0.0)
-
-    def advance_field(self, st, p: int, t: float, s: int, dt_s: float) -> None:
-        """Item 4: s substeps from parity p at time t, blocked where it pays (stencil)."""
-        stencil.advance_field(st, p, t, s, dt_s, fuse_substeps=self.fuse_substeps)
+    def move(self, st, at: At) -> None:
+        """Item 6, a robot a thread; then moving sensors (at step -1 a dry
+        pass that compiles and moves nothing)."""
+        engine.robots_parallel(st, at.n, at.row)
+        if st.moving_sensors:
+            mobile.move(st, at.n, int(at.n < 0))

@@ -10,21 +10,22 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from .. import config as cfg
-from .spec import Member, ROWS_BUDGET_BYTES
+from .. import config as cfg, engine, metrics
+from ..engine import n_columns
+from ..runtime import current
+from ..simulation import Simulation, batch_key as key
+from ..trackers import Tracker
+from .spec import ROWS_BUDGET_BYTES, Member
+
 
 # --- batches ------------------------------------------------------------------
 
 def batch_key(sc: cfg.Scenario) -> tuple:
     """What members of one batch must share: simulation.BATCH_RULE."""
-    from ..simulation import batch_key as key
-
     return key(sc)
 
 
 def member_bytes(sc: cfg.Scenario) -> int:
-    from ..engine import n_columns
-
     return 2 * (sc.n_steps + 1) * n_columns(sc.n_robots) * 8
 
 
@@ -60,10 +61,6 @@ def run_batch(scenarios: list[cfg.Scenario], n_real: int, want_series: bool = Fa
     Returns the first n_real members' results ({"metrics", "status", and
     "rows" when want_series}) and the batch's timings.
     """
-    from .. import engine, metrics
-    from ..simulation import Simulation
-    from ..trackers import Tracker
-
     B = len(scenarios)
     sim = Simulation(scenarios)
     trackers = []
@@ -88,7 +85,6 @@ def run_batch(scenarios: list[cfg.Scenario], n_real: int, want_series: bool = Fa
             r["n_robots"] = sim.shape.n_robots
             r["gabriel"] = sim.shape.gabriel
         results.append(r)
-    from ..runtime import current
 
     rt = current()
     info = {"B": B, "members": n_real, "engine": sim.engine, "chunk_steps": sim.chunk_steps,

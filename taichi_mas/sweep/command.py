@@ -9,14 +9,16 @@ import sys
 import time
 from pathlib import Path
 
-from .. import config as cfg
+from .. import config as cfg, metrics
 from ..config import ConfigError
+from ..runtime import versions
 from .batches import Batch, batch_key, make_batches, run_batch
 from .engines import local, ray
 from .plot import plot
 from .progress import SweepProgress
 from .spec import METRICS, Member, Plan, SweepError, expand, load_spec
 from .table import columns, finished, read_table, table_row, write_sorted
+
 
 log = logging.getLogger("taichi_mas")
 
@@ -76,9 +78,6 @@ def run_sweep(plan: Plan, out: str | Path, engine: str = "local", address: str |
     wall = time.perf_counter() - t0
     progress.show(progress.done, final=True)
     write_sorted(path, plan, rows)
-    from .. import metrics
-    from ..runtime import versions
-
     report = {
         "spec": plan.source, "name": plan.name, "keys": list(plan.keys), "members": len(plan.members),
         "ran": ran, "skipped": len(plan.members) - len(todo), "failed": failed, "engine": engine,
@@ -97,8 +96,6 @@ def run_sweep(plan: Plan, out: str | Path, engine: str = "local", address: str |
 
 
 def _write_member(d: Path, m: Member, r: dict) -> None:
-    from .. import metrics
-
     d.mkdir(parents=True, exist_ok=True)
     metrics.write_series(d / "series.csv", r["rows"], r["n_robots"], r["gabriel"])
     metrics.write_json(d / "config.json", cfg.to_dict(m.scenario))

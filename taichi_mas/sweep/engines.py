@@ -8,17 +8,16 @@ import os
 from pathlib import Path
 from typing import Iterator
 
-from .. import config as cfg
+from .. import config as cfg, runtime
 from ..config import ConfigError
+from ..simulation import SimulationError
 from .batches import Batch, run_batch
 from .spec import CRASH_ENV, CRASH_MARKER_ENV
+
 
 # --- engines: each yields (batch, results, info) or (batch, None, error) ---------
 
 def local(batches, want_series, arch, precision, seed, progress) -> Iterator[tuple]:
-    from .. import runtime
-    from ..simulation import SimulationError
-
     runtime.init(arch, precision, seed=seed)
     for bt in batches:
         scs = padded(bt)
@@ -51,7 +50,6 @@ def _ray_task(scenarios, n_real, member_ids, want_series, arch, precision, seed)
 
         n = ray.get_runtime_context().get_assigned_resources().get("CPU", 1)
         os.environ["TI_CPU_MAX_NUM_THREADS"] = str(max(1, int(n)))
-    from .. import runtime
 
     runtime.init(arch, precision, seed=seed)
     return run_batch(scenarios, n_real, want_series)

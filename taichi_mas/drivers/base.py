@@ -1,0 +1,61 @@
+"""The driver contract: what every driver declares and does.
+
+A driver decides how the phases of a step (:mod:`taichi_mas.step`) are
+launched, never what they are or their order. Besides its three calls it
+declares, for the rest of the package to ask (config checks, the memory
+budget, checkpoints, the Simulation), through :mod:`taichi_mas.drivers`:
+
+- ``refusal(sc)``: why it cannot run a scenario, as a ConfigError naming
+  the key, or None;
+- ``runs_on_gpu``: whether ``run.engine = "auto"`` may pick it on a GPU arch;
+- ``default_chunk_steps``: rows kept on the device between copies to NumPy;
+- ``budget_parts(sc, shape)``: bytes it holds beyond the State's fields,
+  by what holds them (the budget's parts);
+- ``hook``: the control.controller hook where it runs one, else None;
+- ``checkpoint_fields()``: every field of its own that a later step reads
+  (``checkpoint_parts`` names the budget parts that hold them).
+"""
+
+from __future__ import annotations
+
+from ..errors import ConfigError
+
+
+class Driver:
+    name = ""
+    runs_on_gpu = False
+    default_chunk_steps = 100
+    checkpoint_parts: tuple[str, ...] = ()
+    hook = None  # the controllers.Hook that runs control.controller, in drivers that stop mid-step for it
+
+    def __init__(self, sim):
+        self.sim = sim
+
+    @classmethod
+    def refusal(cls, sc) -> ConfigError | None:
+        return None
+
+    @classmethod
+    def budget_parts(cls, sc, shape) -> dict[str, int]:
+        return {}
+
+    def checkpoint_fields(self) -> dict:
+        return {}
+
+    def before_restore(self, arrays: dict) -> None:
+        """Fit the driver's own fields to a checkpoint's arrays before they are written back."""
+
+    def after_restore(self) -> None:
+        """Make derived caches current after a checkpoint was written back."""
+
+    # the three calls, each working on sim.st
+    def warm_up(self, parity: int) -> None:
+        """Compile every kernel that advance launches (the Simulation sets its
+        state up again afterwards, so a warm-up may run a step that changes it)."""
+        raise NotImplementedError
+
+    def advance(self, n0: int, n_steps: int, parity: int, observe_last: bool) -> None:
+        raise NotImplementedError
+
+    def observe(self, n: int, parity: int) -> None:
+        raise NotImplementedError

@@ -35,72 +35,89 @@ class ConfigError(ValueError):
 
 
 # --- the schema -------------------------------------------------------------
+# Every key is declared with _key(default, unit, meaning): the unit ("" for a
+# count, a flag, a word or a pure number) and the meaning are the field's
+# metadata, which `python -m taichi_mas.usage_doc` writes into docs/usage.md.
+
+def _key(default, unit: str, doc: str):
+    """A schema key with its default, unit and one-sentence meaning (a dict
+    default is a free-form table, built fresh for every instance)."""
+    meta = {"unit": unit, "doc": doc}
+    if default is dict:
+        return field(default_factory=dict, metadata=meta)
+    return field(default=default, metadata=meta)
+
 
 @dataclass(frozen=True)
 class Grid:
-    nx: int = 31  # nodes along x, boundary nodes included (docs/model.md §1)
-    ny: int = 31  # nodes along y
-    Lx: float = 1.0  # domain width [length]
-    Ly: float = 1.0  # domain height [length]
+    nx: int = _key(31, "", "nodes along x, boundary nodes included: hx = Lx/(nx-1); at least 3 (docs/model.md §1)")
+    ny: int = _key(31, "", "nodes along y, boundary nodes included: hy = Ly/(ny-1); nx != ny is allowed")
+    Lx: float = _key(1.0, "length", "domain width: the domain is [0, Lx] x [0, Ly]")
+    Ly: float = _key(1.0, "length", "domain height")
 
 
 @dataclass(frozen=True)
 class Time:
-    T: float = 5.0  # simulated time [s]
-    dt: float = 0.002  # control step [s] (docs/model.md §2, 11)
-    substeps: int = 0  # field substeps per control step; 0 = smallest stable (docs/model.md §2)
+    T: float = _key(5.0, "s", "simulated time; a whole number of dt (docs/model.md §2)")
+    dt: float = _key(0.002, "s", "control step: sensors, cells, release and robots advance once per dt (docs/model.md §11)")
+    substeps: int = _key(0, "", "field substeps per control step; 0 = the smallest s with k (dt/s) (1/hx^2 + 1/hy^2) "
+                                "<= 0.45; an unstable value is refused (docs/model.md §2)")
 
 
 @dataclass(frozen=True)
 class Diffusion:
-    k: float = 0.01  # diffusivity [length^2/s]
+    k: float = _key(0.01, "length^2/s", "diffusivity of the pollutant")
 
 
 @dataclass(frozen=True)
 class Segment:
-    range: tuple[float, ...] = ()  # [from, to] along the side [length]: y on x0/x1, x on y0/y1 (docs/model.md §3)
-    type: str = ""  # "dirichlet" | "robin", as a side's; required
-    C: float = 0.0  # Dirichlet value [concentration]
-    C1: float = 0.0  # Robin constant [concentration/length]
-    C2: float = 0.0  # Robin coefficient [1/length]
+    range: tuple[float, ...] = _key((), "length", "[from, to] along the side (y on x0/x1, x on y0/y1), both ends' "
+                                              "nodes included; required (docs/model.md §3)")
+    type: str = _key("", "", '"dirichlet" | "robin", as a side\'s; required')
+    C: float = _key(0.0, "concentration", "Dirichlet value: rho = C on the segment's nodes")
+    C1: float = _key(0.0, "concentration/length", "Robin constant: d rho/dn = C1 + C2 rho, n outward (C1 > 0: inflow)")
+    C2: float = _key(0.0, "1/length", "Robin coefficient")
 
 
 @dataclass(frozen=True)
 class Side:
-    type: str = "robin"  # "dirichlet": rho = C; "robin": d rho/dn = C1 + C2 rho (paper eqs. 4-5)
-    C: float = 0.0  # Dirichlet value [concentration]
-    C1: float = 0.0  # Robin constant [concentration/length]
-    C2: float = 0.0  # Robin coefficient [1/length]
-    segments: tuple[Segment, ...] = ()  # parts of the side with a condition of their own ([[boundary.<side>.segments]])
+    type: str = _key("robin", "", '"dirichlet": rho = C; "robin": d rho/dn = C1 + C2 rho, n outward '
+                                  "(paper eqs. 4-5; C1 = C2 = 0 is zero flux)")
+    C: float = _key(0.0, "concentration", "Dirichlet value")
+    C1: float = _key(0.0, "concentration/length", "Robin constant (C1 > 0: inflow of k C1 per unit length of side)")
+    C2: float = _key(0.0, "1/length", "Robin coefficient")
+    segments: tuple[Segment, ...] = _key((), "", "parts of the side with a condition of their own, any number")
 
 
 @dataclass(frozen=True)
 class Boundary:
-    x0: Side = Side()  # side x = 0
-    x1: Side = Side()  # side x = Lx
-    y0: Side = Side()  # side y = 0
-    y1: Side = Side()  # side y = Ly
+    x0: Side = _key(Side(), "", "side x = 0")
+    x1: Side = _key(Side(), "", "side x = Lx")
+    y0: Side = _key(Side(), "", "side y = 0")
+    y1: Side = _key(Side(), "", "side y = Ly")
 
 
 @dataclass(frozen=True)
 class Initial:
-    type: str = "zero"  # "zero" | "gaussian" | "file"
-    amplitude: float = 1.0  # gaussian peak [concentration]
-    center: tuple[float, float] = (0.5, 0.5)  # gaussian centre [length]
-    sigma: float = 0.05  # gaussian standard deviation [length]
-    path: str = ""  # .npy of shape (nx, ny), index [i, j] = node (i*hx, j*hy); relative to the config
+    type: str = _key("zero", "", '"zero" | "gaussian" | "file": the field at t = 0 (docs/model.md §1)')
+    amplitude: float = _key(1.0, "concentration", "gaussian: peak value")
+    center: tuple[float, float] = _key((0.5, 0.5), "length", "gaussian: centre [x, y]")
+    sigma: float = _key(0.05, "length", "gaussian: standard deviation")
+    path: str = _key("", "", "file: a .npy of shape (nx, ny), index [i, j] = node (i hx, j hy); relative to the config")
 
 
 @dataclass(frozen=True)
 class Source:
-    strength: float = 0.0  # A0 [mass/s] (docs/model.md §4: mass = trapezoid integral)
-    profile: str = "constant"  # "constant": A0; "exp": A0*exp(-decay*t)
-    decay: float = 1.0  # [1/s], for profile "exp"
-    t_on: float = 0.0  # the source is on for t_on <= t < t_off [s]
-    t_off: float = INF
-    position: tuple[float, float] = (0.5, 0.5)  # [length]; the first waypoint when it moves
-    waypoints: tuple[tuple[float, float], ...] = ()  # further points visited in order [length]
-    speed: float = 0.0  # along the waypoints [length/s]
+    strength: float = _key(0.0, "mass/s", "A0, the rate at which the source adds mass (the trapezoid integral "
+                                          "of rho, docs/model.md §4)")
+    profile: str = _key("constant", "", '"constant": A0; "exp": A0 exp(-decay t), t the simulation time')
+    decay: float = _key(1.0, "1/s", 'decay rate of profile "exp"')
+    t_on: float = _key(0.0, "s", "the source is on for t_on <= t < t_off")
+    t_off: float = _key(INF, "s", "end of the source (inf: never)")
+    position: tuple[float, float] = _key((0.5, 0.5), "length", "where it is at t = 0; the first point of its path")
+    waypoints: tuple[tuple[float, float], ...] = _key((), "length", "further points it visits in order, resting at "
+                                                                    "the last")
+    speed: float = _key(0.0, "length/s", "speed along the waypoints")
 
 
 @dataclass(frozen=True)
@@ -108,122 +125,138 @@ class SensorGroup:
     """Sensors that move (docs/model.md §5.1): given as points, or as a mesh
     like sensors.layout = "mesh"; they follow a waypoint path together or,
     with steer = "controller", the targets a controller returns."""
-    points: tuple[tuple[float, float], ...] = ()  # the group's sensors at t = 0 [length]; or the mesh below
-    nx: int = 0  # mesh (when points is empty): points along x
-    ny: int = 0  # mesh: points along y
-    x_range: tuple[float, float] = (0.0, 0.0)  # mesh: first and last x [length]
-    y_range: tuple[float, float] = (0.0, 0.0)  # mesh: first and last y [length]
-    steer: str = "path"  # "path": the waypoints below; "controller": double integrators steered by control.controller
-    waypoints: tuple[tuple[float, float], ...] = ()  # path: where the group's first sensor goes next, in order [length]
-    speed: float = 0.0  # path: along the waypoints [length/s]; rests at the last one
-    k_p: float = 3.0  # controller: PD gains and saturation, as robots.k_p, k_v, a_max
-    k_v: float = 1.0
-    a_max: float = 1.0
+    points: tuple[tuple[float, float], ...] = _key((), "length", "the group's sensors at t = 0; or the mesh below")
+    nx: int = _key(0, "", "mesh (when points is empty): points along x")
+    ny: int = _key(0, "", "mesh: points along y")
+    x_range: tuple[float, float] = _key((0.0, 0.0), "length", "mesh: first and last x")
+    y_range: tuple[float, float] = _key((0.0, 0.0), "length", "mesh: first and last y")
+    steer: str = _key("path", "", '"path": the group keeps its shape along the waypoints; "controller": double '
+                                  "integrators steered to the sensor_target of control.controller")
+    waypoints: tuple[tuple[float, float], ...] = _key((), "length", "path: where the group's first sensor goes "
+                                                                    "next, in order; the whole group must stay inside")
+    speed: float = _key(0.0, "length/s", "path: speed along the waypoints; rests at the last one")
+    k_p: float = _key(3.0, "1/s^2", "controller: proportional gain toward the target (the group's own, not robots.k_p)")
+    k_v: float = _key(1.0, "1/s", "controller: viscous damping")
+    a_max: float = _key(1.0, "length/s^2", "controller: force (acceleration) saturation")
 
 
 @dataclass(frozen=True)
 class Sensors:
-    layout: str = "mesh"  # "mesh" | "nodes" | "list" | "none" (docs/model.md §5)
-    nx: int = 29  # mesh: points along x
-    ny: int = 29  # mesh: points along y
-    x_range: tuple[float, float] = (1 / 30, 29 / 30)  # mesh: first and last x [length]
-    y_range: tuple[float, float] = (1 / 30, 29 / 30)  # mesh: first and last y [length]
-    stride: int = 1  # nodes: every stride-th grid node, boundary included
-    points: tuple[tuple[float, float], ...] = ()  # list: explicit sensor positions [length]
-    noise_std: float = 0.0  # additive Gaussian reading noise [concentration]
-    noise_seed: int = 0  # seed of that noise (counter-based: same in a batch or alone)
-    safe_min: float = -0.001  # safe band lower bound [concentration] (paper Sec. V)
-    safe_max: float = 0.02  # safe band upper bound [concentration]
-    groups: tuple[SensorGroup, ...] = ()  # moving sensors, after the layout's (docs/model.md §5.1)
+    layout: str = _key("mesh", "", '"mesh" (nx x ny points over x_range, y_range) | "nodes" (every stride-th node) '
+                                   '| "list" (points) | "none"; the static sensors (docs/model.md §5)')
+    nx: int = _key(29, "", "mesh: points along x")
+    ny: int = _key(29, "", "mesh: points along y")
+    x_range: tuple[float, float] = _key((1 / 30, 29 / 30), "length", "mesh: first and last x")
+    y_range: tuple[float, float] = _key((1 / 30, 29 / 30), "length", "mesh: first and last y")
+    stride: int = _key(1, "", "nodes: every stride-th grid node along each axis, boundary included")
+    points: tuple[tuple[float, float], ...] = _key((), "length", "list: the sensor positions")
+    noise_std: float = _key(0.0, "concentration", "standard deviation of the additive Gaussian reading noise")
+    noise_seed: int = _key(0, "", "seed of that noise (counter-based: the same in a batch as alone)")
+    safe_min: float = _key(-0.001, "concentration", "safe band lower bound: below it a sensor is overdosed "
+                                                    "(paper Sec. V)")
+    safe_max: float = _key(0.02, "concentration", "safe band upper bound")
+    groups: tuple[SensorGroup, ...] = _key((), "", "sensors that move, any number, numbered after the layout's "
+                                                   "(docs/model.md §5.1)")
 
 
 @dataclass(frozen=True)
 class Robots:
-    layout: str = "list"  # "list": positions below; "grid": a near-square lattice; "random": uniform, seeded
-    positions: tuple[tuple[float, float], ...] = ()  # initial positions [length], robot 1 first
-    count: int = 0  # robots for layouts "grid" and "random" (ignored for "list")
-    seed: int = 0  # layout "random"
-    k_p: float = 3.0  # proportional gain toward the centroid [1/s^2] (paper eq. 10)
-    k_v: float = 1.0  # viscous damping [1/s] (paper eq. 10)
-    a_max: float = 1.0  # force (acceleration) saturation [length/s^2]
-    t_react: float = 0.2  # robots idle (no motion, no release) before this time [s]
+    layout: str = _key("list", "", '"list": positions; "grid": count robots on a near-square lattice; '
+                                   '"random": count robots, uniform, seeded')
+    positions: tuple[tuple[float, float], ...] = _key((), "length", "list: initial positions, robot 1 first")
+    count: int = _key(0, "", 'robots for layouts "grid" and "random"')
+    seed: int = _key(0, "", 'seed of layout "random"')
+    k_p: float = _key(3.0, "1/s^2", "proportional gain toward the centroid: F = -k_p (p - c) - k_v v + F_rep "
+                                    "(paper eq. 10)")
+    k_v: float = _key(1.0, "1/s", "viscous damping (paper eq. 10)")
+    a_max: float = _key(1.0, "length/s^2", "force (acceleration) saturation: |F| <= a_max")
+    t_react: float = _key(0.2, "s", "robots idle (no motion, no release) before this time; inf: never act")
 
 
 @dataclass(frozen=True)
 class Control:
-    mode: str = "cvt"  # "cvt" | "uniform" (robots stay) | "uncontrolled" (no release) (docs/model.md §10)
-    K_c: float = 0.0  # release gain [mass/s per unit concentration] (docs/model.md §7)
-    period: float = 0.1  # CVT recomputation period [s]
-    controller: str = ""  # a law of your own: "module.path:Class" or "path/to/file.py:Class" (docs/model.md §14)
-    params: dict = field(default_factory=dict)  # keyword arguments of that class
+    mode: str = _key("cvt", "", '"cvt" | "uniform" (robots stay where they start) | "uncontrolled" (no release) '
+                                "(docs/model.md §10)")
+    K_c: float = _key(0.0, "mass/s per concentration", "release gain: u_i = max(0, K_c x mean reading of cell i) "
+                                                       "(docs/model.md §7)")
+    period: float = _key(0.1, "s", "cells and centroids are recomputed every period; a whole multiple of time.dt")
+    controller: str = _key("", "", 'a law of your own instead of the CVT law: "module.path:Class" or '
+                                   '"path/to/file.py:Class" (docs/model.md §14)')
+    params: dict = _key(dict, "", "keyword arguments of that class ([control.params])")
 
 
 @dataclass(frozen=True)
 class Voronoi:
-    model: str = "exact"  # "exact" | "gabriel" (paper Sec. IV-A, docs/model.md §6)
-    comm_radius: tuple[float, ...] = (INF,)  # R_i [length]: one value for all robots, or one per robot
-    max_overlap: int = 8  # gabriel: most cells one sensor may belong to (storage bound)
-    max_neighbours: int = 32  # gabriel: most Voronoi neighbours one robot may have
+    model: str = _key("exact", "", '"exact" | "gabriel" (the paper\'s distributed approximation, Sec. IV-A; '
+                                   "docs/model.md §6)")
+    comm_radius: tuple[float, ...] = _key((INF,), "length", "gabriel: R_i, how far robot i hears; one value for all "
+                                                            "robots, or one per robot")
+    max_overlap: int = _key(8, "", "gabriel: most cells one sensor may belong to (storage bound; exceeded: the run "
+                                   "stops naming it)")
+    max_neighbours: int = _key(32, "", "gabriel: most Voronoi neighbours one robot may have (storage bound)")
 
 
 @dataclass(frozen=True)
 class Obstacle:
-    waypoints: tuple[tuple[float, float], ...] = ()  # path [length], at least one point
-    speed: float = 0.3  # [length/s]; rests at the last waypoint (docs/model.md §9)
-    radius: float = 0.0  # [length]; distances are to the surface
+    waypoints: tuple[tuple[float, float], ...] = _key((), "length", "its path, at least one point")
+    speed: float = _key(0.3, "length/s", "speed along the path; rests at the last waypoint (docs/model.md §9)")
+    radius: float = _key(0.0, "length", "its radius: distances are to the surface")
 
 
 @dataclass(frozen=True)
 class Avoidance:
-    rho_0: float = 0.05  # influence range of the repulsive field [length] (paper eq. 8)
-    eta: float = 0.04  # repulsive gain [length^3/s^2] (paper eq. 8)
+    rho_0: float = _key(0.05, "length", "influence range of the repulsive field (paper eq. 8)")
+    eta: float = _key(0.04, "length^3/s^2", "gain of the repulsive field (paper eq. 8)")
 
 
 @dataclass(frozen=True)
 class Render:
-    enabled: bool = True  # write an animation with `taichi-mas run`
-    stride: int = 25  # control steps between frames
-    fps: float = 20.0  # frames per second of the animation
-    width: int = 1024  # frame width [px] (two panels side by side)
-    height: int = 512  # frame height [px]
-    vmax: float = 0.0  # colour range +-vmax [concentration]; 0 = chosen from the run
-    max_view: int = 512  # field views are downsampled to at most this many nodes a side
-    palette_colors: int = 256  # GIF palette size (quantisation)
-    format: str = "gif"  # "gif" | "mp4" (mp4 needs imageio-ffmpeg)
-    snapshots: tuple[float, ...] = (0.6, 1.0, 1.3, 1.8, 3.0, 3.9, 4.2)  # times whose state is saved [s], with t = 0; [] = none
+    enabled: bool = _key(True, "", "write an animation with `taichi-mas run` (--no-render: none)")
+    stride: int = _key(25, "", "control steps between frames")
+    fps: float = _key(20.0, "1/s", "frames per second of the animation, at most 100")
+    width: int = _key(1024, "px", "frame width (two panels side by side)")
+    height: int = _key(512, "px", "frame height")
+    vmax: float = _key(0.0, "concentration", "colour range +-vmax; 0 = the run's largest |rho|, rounded up, "
+                                             "fixed for all frames")
+    max_view: int = _key(512, "", "field views are drawn from at most this many nodes a side")
+    palette_colors: int = _key(256, "", "GIF palette size (quantisation), 2..256")
+    format: str = _key("gif", "", '"gif" | "mp4" (mp4 needs the extra mp4: imageio-ffmpeg)')
+    snapshots: tuple[float, ...] = _key((0.6, 1.0, 1.3, 1.8, 3.0, 3.9, 4.2), "s",
+                                        "times whose field is saved to snapshots.npz, with t = 0; [] = none")
 
 
 @dataclass(frozen=True)
 class Run:
-    engine: str = "auto"  # "auto" | "fused" (one kernel runs many steps) | "parallel" (per node, CPU-tuned) | "gpu"
-    chunk_steps: int = 0  # control steps per kernel launch / tracker check; 0 = automatic
-    fuse_substeps: int = 16  # large grids on a CPU: at most this many substeps fused per pass over memory
-    # (temporal blocking), 1..16; 1 = one pass per substep. Fusing ran 1.8x faster at 4096^2 (README, Performance)
-    seed: int = 0  # Taichi's random seed
-    checkpoint_every: float = 60.0  # seconds of wall time between checkpoints of `run --out DIR`; 0 = never
-    # (an interrupted run, SIGINT or SIGTERM, saves one anyway; taichi-mas run --resume DIR goes on)
+    engine: str = _key("auto", "", '"auto" | "fused" (one kernel runs many steps) | "parallel" (per node, '
+                                   'CPU-tuned) | "gpu": the driver of the control step')
+    chunk_steps: int = _key(0, "", "control steps per kernel launch / tracker check; 0 = automatic")
+    fuse_substeps: int = _key(16, "", "large grids on a CPU: at most this many substeps fused per pass over memory "
+                                      "(temporal blocking), 1..16; 1 = one pass per substep (docs/performance.md)")
+    seed: int = _key(0, "", "Taichi's random seed")
+    checkpoint_every: float = _key(60.0, "s", "wall time between checkpoints of `run --out DIR`; 0 = never (SIGINT "
+                                              "or SIGTERM saves one anyway; `taichi-mas run --resume DIR` goes on)")
 
 
 @dataclass(frozen=True)
 class Scenario:
-    name: str = "scenario"
-    description: str = ""
-    grid: Grid = Grid()
-    time: Time = Time()
-    diffusion: Diffusion = Diffusion()
-    boundary: Boundary = Boundary()
-    initial: Initial = Initial()
-    sources: tuple[Source, ...] = ()
-    sensors: Sensors = Sensors()
-    robots: Robots = Robots()
-    control: Control = Control()
-    voronoi: Voronoi = Voronoi()
-    obstacles: tuple[Obstacle, ...] = ()
-    avoidance: Avoidance = Avoidance()
-    render: Render = Render()
-    run: Run = Run()
-    sweep: dict = field(default_factory=dict)  # only read by `taichi-mas sweep`
-    source_file: str = ""  # where it was loaded from (not a TOML key)
+    name: str = _key("scenario", "", "the run's name: the animation is <name>.gif in the output folder")
+    description: str = _key("", "", "free text, echoed into summary.json")
+    grid: Grid = _key(Grid(), "", "the node-centred grid over the domain")
+    time: Time = _key(Time(), "", "run length and steps")
+    diffusion: Diffusion = _key(Diffusion(), "", "the diffusion equation")
+    boundary: Boundary = _key(Boundary(), "", "each side's condition")
+    initial: Initial = _key(Initial(), "", "the field at t = 0")
+    sources: tuple[Source, ...] = _key((), "", "point sources of pollutant, any number")
+    sensors: Sensors = _key(Sensors(), "", "the sensors and the safe band")
+    robots: Robots = _key(Robots(), "", "the mobile actuators")
+    control: Control = _key(Control(), "", "the control law")
+    voronoi: Voronoi = _key(Voronoi(), "", "how the robots' cells are formed")
+    obstacles: tuple[Obstacle, ...] = _key((), "", "moving obstacles the robots avoid, any number")
+    avoidance: Avoidance = _key(Avoidance(), "", "the repulsive field (docs/model.md §9)")
+    render: Render = _key(Render(), "", "the animation and snapshots")
+    run: Run = _key(Run(), "", "how the run executes (drivers, checkpoints): not the model")
+    sweep: dict = _key(dict, "", "a parameter sweep (section Sweeps), read only by `taichi-mas sweep`")
+    source_file: str = field(default="", metadata={"unit": "", "doc": "where it was loaded from", "toml": False})
 
     # derived quantities used everywhere ------------------------------------
     @property

@@ -1,4 +1,4 @@
-"""The accuracy figures quoted in the README (section Accuracy).
+"""The accuracy figures quoted in docs/performance.md (section Accuracy).
 
     .venv/bin/python benchmarks/accuracy.py
 

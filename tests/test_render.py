@@ -205,11 +205,11 @@ def _nearest_triangles(key64: bool):
     r = raster.Renderer(W, H, 6, 5, key64=key64)  # a small mesh of its own, with tall random heights
     r.view.from_numpy(np.random.default_rng(7).uniform(-0.4, 0.4, (6, 5)).astype(np.float32))
     lay = raster.Layout(W, H, 1.0, 1.0)
-    r._set_par(lay, cm.Norm(0.4, 0.0))
-    raster.normalise_view(r.view, r.view_s, 6, 5, r.par)
-    raster.mesh_nodes(r.view_s, 6, 5, r.mesh_h, r.mesh_s, r.mx, r.my, r.par)
+    r._set_params(lay, cm.Norm(0.4, 0.0))
+    raster.normalise_view(r.view, r.view_s, 6, 5, r.params)
+    raster.mesh_nodes(r.view_s, 6, 5, r.mesh_h, r.mesh_s, r.mx, r.my, r.params)
     for stage in ((view3d.KEY64,) if key64 else (view3d.DEPTH, view3d.TRIANGLE)):
-        raster.raster_mesh(r.mesh_s, r.mx, r.my, r.zkey, r.ztri, r.par, 0, W // 2, 0, H, stage)
+        raster.raster_mesh(r.mesh_s, r.mx, r.my, r.zkey, r.ztri, r.params, 0, W // 2, 0, H, stage)
     ti.sync()
     key = r.zkey.to_numpy()[:, : W // 2]
     if key64:
@@ -255,7 +255,7 @@ def test_visibility_buffer_matches_brute_force():
     assert np.array_equal(got >= 0, best >= 0)
     differ = (got != best) & (got >= 0)
     # where the ids differ, both triangles are at the same depth to the key's resolution
-    span = r.par.to_numpy()[raster.P_DMAX] - r.par.to_numpy()[raster.P_DMIN]
+    span = r.params.depth_max - r.params.depth_min
     for y, x in zip(*np.nonzero(differ)):
         assert abs(depth_of[got[y, x]][y, x] - best_d[y, x]) < 4 * span / (1 << shading.DEPTH_BITS) + 1e-6 * span
     assert differ.mean() < 0.01

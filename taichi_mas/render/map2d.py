@@ -6,42 +6,40 @@ import math
 import taichi as ti
 
 from .. import fmath
-from .shading import (BG, P_CBX0, P_CBX1, P_CBY0, P_CBY1, P_LINC, P_LOGK, P_LX, P_LY, P_MS, P_MX0, P_MY0, P_VMAX,
-                      P_VOR_HW, blend, lut_colour, norm_value)
+from .shading import BG, FrameParams, blend, lut_colour
 from .view3d import line_alpha, pack, unpack
 
 # --- the top view and the overlays ----------------------------------------------
 
 @ti.kernel
-def normalise_view(view: ti.template(), view_s: ti.template(), nvx: ti.i32, nvy: ti.i32, par: ti.template()):
+def normalise_view(view: ti.template(), view_s: ti.template(), nvx: ti.i32, nvy: ti.i32, fp: FrameParams):
     """view_s = norm(view) per node, so the pixels interpolate s instead of taking a log each."""
     for a in range(nvx):
-        vmax, c, logk = par[P_VMAX], par[P_LINC], par[P_LOGK]
         for b in range(nvy):
-            view_s[a, b] = ti.cast(norm_value(ti.cast(view[a, b], ti.f64), vmax, c, logk), ti.f32)
+            view_s[a, b] = ti.cast(fp.norm(ti.cast(view[a, b], ti.f64)), ti.f32)
 
 
 @ti.kernel
 def shade_map(view_s: ti.template(), nvx: ti.i32, nvy: ti.i32, rpos: ti.template(), n_robots: ti.i32,
               lut: ti.template(), vor_ink: ti.types.vector(3, ti.f32), frame_ink: ti.types.vector(3, ti.f32),
-              par: ti.template(), img: ti.template(), x0: ti.i32, x1: ti.i32, y0: ti.i32, y1: ti.i32):
+              fp: FrameParams, img: ti.template(), x0: ti.i32, x1: ti.i32, y0: ti.i32, y1: ti.i32):
     """Top view: field colour at each pixel centre, Voronoi boundaries, the colour bar, frames.
 
-    World (x, y) of pixel (px, py): x = (px + 1/2 - MX0)/MS, y = Ly - (py + 1/2 - MY0)/MS;
+    World (x, y) of pixel (px, py): x = (px + 1/2 - map_x0)/map_scale, y = Ly - (py + 1/2 - map_y0)/map_scale;
     colour = table(bilinear of the normalised node values view_s).
     Voronoi: with i the nearest robot (ties to the lower index), the distance to
     the boundary of cell i is min over k != i of (|q-p_k|^2 - |q-p_i|^2) / (2 |p_k - p_i|),
     the distance to the bisector of i and k.
     """
     for py in range(y0, y1):
-        ms = par[P_MS]
-        Lx, Ly = par[P_LX], par[P_LY]
-        mx0 = par[P_MX0]
+        ms = fp.map_scale
+        Lx, Ly = fp.lx, fp.ly
+        mx0 = fp.map_x0
         mw = Lx * ms
         mh = Ly * ms
-        vor_hw = par[P_VOR_HW]
-        cbx0, cbx1, cby0, cby1 = par[P_CBX0], par[P_CBX1], par[P_CBY0], par[P_CBY1]
-        gy = py + 0.5 - par[P_MY0]
+        vor_hw = fp.voronoi_half_width
+        cbx0, cbx1, cby0, cby1 = fp.colourbar_x0, fp.colourbar_x1, fp.colourbar_y0, fp.colourbar_y1
+        gy = py + 0.5 - fp.map_y0
         wy = Ly - gy / ms
         row_in = 0 <= gy <= mh
         row_frame = -1.5 <= gy <= mh + 1.5
@@ -100,7 +98,7 @@ def ink_key(layer, cov, colour):
 
 
 @ti.kernel
-def ink_discs(discs: ti.template(), n: ti.i32, ink: ti.template(), par: ti.template(),
+def ink_discs(discs: ti.template(), n: ti.i32, ink: ti.template(), fp: FrameParams,
               x0: ti.i32, x1: ti.i32, y0: ti.i32, y1: ti.i32):
     """Filled discs (fill >= 0) with an outline, or rings (fill < 0), optionally dashed.
 
@@ -108,8 +106,7 @@ def ink_discs(discs: ti.template(), n: ti.i32, ink: ti.template(), par: ti.templ
     Coverage of the disc edge: clamp(R + 1/2 - d, 0, 1) (one-pixel antialiasing).
     """
     for k in range(n):
-        cxp = par[P_MX0] + discs[k, 0] * par[P_MS]
-        cyp = par[P_MY0] + (par[P_LY] - discs[k, 1]) * par[P_MS]
+        cxp, cyp = fp.map_px(discs[k, 0], discs[k, 1])
         R = ti.cast(discs[k, 2], ti.f64)
         ow = ti.cast(discs[k, 3], ti.f64)
         fill = ti.cast(discs[k, 4], ti.i32)
@@ -143,14 +140,12 @@ def ink_discs(discs: ti.template(), n: ti.i32, ink: ti.template(), par: ti.templ
 
 
 @ti.kernel
-def ink_segments(segs: ti.template(), n: ti.i32, ink: ti.template(), par: ti.template(),
+def ink_segments(segs: ti.template(), n: ti.i32, ink: ti.template(), fp: FrameParams,
                  x0: ti.i32, x1: ti.i32, y0: ti.i32, y1: ti.i32):
     """Line segments with round caps: segs[k] = (x0, y0, x1, y1 [world], width [px], colour, layer, dash [px])."""
     for k in range(n):
-        ax = par[P_MX0] + segs[k, 0] * par[P_MS]
-        ay = par[P_MY0] + (par[P_LY] - segs[k, 1]) * par[P_MS]
-        bx = par[P_MX0] + segs[k, 2] * par[P_MS]
-        by = par[P_MY0] + (par[P_LY] - segs[k, 3]) * par[P_MS]
+        ax, ay = fp.map_px(segs[k, 0], segs[k, 1])
+        bx, by = fp.map_px(segs[k, 2], segs[k, 3])
         hw = 0.5 * ti.cast(segs[k, 4], ti.f64)
         colour = ti.cast(segs[k, 5], ti.i32)
         layer = ti.cast(segs[k, 6], ti.i32)

@@ -47,10 +47,7 @@ from ..runtime import llvm_backend
 from .layout import Layout, grid_step, z_ticks
 from .map2d import composite, ink_discs, ink_segments, normalise_view, shade_map
 from .shading import (AMBIENT, DIFFUSE, L_EDGE, L_HALO, L_OBSTACLE, L_PATH, L_RING, L_ROBOT, L_SENSOR, L_SOURCE,
-                      L_TRAIL,                       MESH_MAX, N_PAR, N_ZT, P_AMB, P_CBX0, P_CBX1, P_CBY0, P_CBY1, P_CX, P_CY, P_DIF, P_DMAX, P_DMIN,
-                      P_FX, P_FZ, P_GRID, P_LINC, P_LOGK, P_LX, P_LX3, P_LY, P_LZ3, P_MESHLINES, P_MS, P_MX0, P_MY0,
-                      P_NZT, P_O3X, P_O3Y, P_RX, P_RZ, P_S3, P_UX, P_UZ, P_VMAX, P_VOR_HW, P_WALLX, P_WALLY, P_ZH,
-                      P_ZT, ZMAX_SHIFT)
+                      L_TRAIL, MESH_MAX, N_Z_LEVELS, ZMAX_SHIFT, FrameParams)
 from .view3d import (DEPTH, KEY64, NONE32, TRIANGLE, draw_backdrop, max_abs, mesh_nodes, mesh_normals, raster_mesh,
                      resample_field, shade_view3d)
 
@@ -127,7 +124,6 @@ class Renderer:
         self.mesh_h = ti.field(ti.f32, shape=(self.mx, self.my))
         self.mesh_s = ti.field(ti.f32, shape=(self.mx, self.my, 3))
         self.mesh_n = ti.field(ti.f32, shape=(self.mx, self.my, 3))
-        self.par = ti.field(ti.f64, shape=(N_PAR,))
         self.lut = ti.field(ti.f32, shape=(cm.N_LUT, 3))
         self.lut.from_numpy((cm.diverging(cm.N_LUT) / 255.0).astype(np.float32))
         self.max_out = ti.field(ti.f64, shape=(1,))
@@ -201,31 +197,24 @@ class Renderer:
             getattr(self, name).from_numpy(buf)
         return getattr(self, name), n
 
-    def _set_par(self, lay: Layout, norm: cm.Norm) -> None:
+    def _set_params(self, lay: Layout, norm: cm.Norm) -> None:
+        """self.params, what every kernel of a frame takes, for this layout and colour range."""
         mx0, my0, s = lay.map_rect
         r, u, f = lay.camera()
         s3, ox, oy, dmin, dmax = lay.view3d
-        wx, wy = lay.back_walls()
-        light = lay.light()
-        cb = lay.colourbar
-        par = np.zeros(N_PAR)
-        par[[P_MX0, P_MY0, P_MS, P_LX, P_LY]] = mx0, my0, s, lay.Lx, lay.Ly
-        par[[P_VMAX, P_LINC, P_LOGK]] = norm.vmax, max(norm.linthresh, 0.0), norm.log_scale
-        par[P_RX:P_RZ + 1], par[P_UX:P_UZ + 1], par[P_FX:P_FZ + 1] = r, u, f
-        par[[P_S3, P_O3X, P_O3Y, P_CX, P_CY, P_ZH, P_DMIN, P_DMAX]] = (s3, ox, oy, lay.Lx / 2, lay.Ly / 2,
-                                                                       lay.z_half, dmin, dmax)
-        par[P_LX3:P_LZ3 + 1] = light
+        cbx0, cbx1, cby0, cby1 = lay.colourbar
+        zt = [lay.z_half * float(norm(v)) for v in z_ticks(norm)][:N_Z_LEVELS]
         # mesh lines where a cell spans at least 5 pixels on screen
-        par[P_MESHLINES] = float(s3 * min(lay.Lx / (self.mx - 1), lay.Ly / (self.my - 1)) >= 5.0
-                                 and self.mesh_lines)
-        par[[P_WALLX, P_WALLY, P_GRID]] = wx, wy, grid_step(max(lay.Lx, lay.Ly))
-        par[[P_CBX0, P_CBX1, P_CBY0, P_CBY1]] = cb
-        par[P_VOR_HW] = 0.6 * lay.ui
-        par[[P_AMB, P_DIF]] = self.ambient, self.diffuse
-        zt = [lay.z_half * float(norm(v)) for v in z_ticks(norm)][:N_ZT]
-        par[P_NZT] = len(zt)
-        par[P_ZT:P_ZT + len(zt)] = zt
-        self.par.from_numpy(par)
+        lines = s3 * min(lay.Lx / (self.mx - 1), lay.Ly / (self.my - 1)) >= 5.0 and self.mesh_lines
+        self.params = FrameParams(
+            map_x0=mx0, map_y0=my0, map_scale=s, lx=lay.Lx, ly=lay.Ly, voronoi_half_width=0.6 * lay.ui,
+            colourbar_x0=cbx0, colourbar_x1=cbx1, colourbar_y0=cby0, colourbar_y1=cby1,
+            logarithmic=int(norm.linthresh > 0), vmax=norm.vmax, linthresh=norm.linthresh, log_scale=norm.log_scale,
+            right=r, up=u, forward=f, scale=s3, origin_x=ox, origin_y=oy, centre_x=lay.Lx / 2, centre_y=lay.Ly / 2,
+            z_half=lay.z_half, depth_min=dmin, depth_max=dmax, back_walls=lay.back_walls(),
+            grid_step=grid_step(max(lay.Lx, lay.Ly)),
+            z_levels=zt + [0.0] * (N_Z_LEVELS - len(zt)), n_z_levels=len(zt),
+            light=lay.light(), ambient=self.ambient, diffuse=self.diffuse, mesh_lines=int(lines))
 
     # drawing options (tests switch them off to see bare colours)
     mesh_lines = True
@@ -240,23 +229,23 @@ class Renderer:
         from PIL import Image
 
         lay = Layout(self.W, self.H, scene.Lx, scene.Ly)
-        self._set_par(lay, scene.norm)
+        self._set_params(lay, scene.norm)
         self._set_labels(lay, scene, text)
         W, H = self.W, self.H
         x0, x1, _, _ = lay.left
-        normalise_view(self.view, self.view_s, self.nvx, self.nvy, self.par)
-        mesh_nodes(self.view_s, self.nvx, self.nvy, self.mesh_h, self.mesh_s, self.mx, self.my, self.par)
-        mesh_normals(self.mesh_h, self.mesh_n, self.mx, self.my, self.par)
+        normalise_view(self.view, self.view_s, self.nvx, self.nvy, self.params)
+        mesh_nodes(self.view_s, self.nvx, self.nvy, self.mesh_h, self.mesh_s, self.mx, self.my, self.params)
+        mesh_normals(self.mesh_h, self.mesh_n, self.mx, self.my, self.params)
         for stage in ((KEY64,) if self.key64 else (DEPTH, TRIANGLE)):
-            raster_mesh(self.mesh_s, self.mx, self.my, self.zkey, self.ztri, self.par, x0, x1, 0, H, stage)
-        shade_view3d(self.zkey, self.ztri, self.mesh_s, self.mesh_h, self.mesh_n, self.mx, self.my, self.lut, self.par,
-                     self.backdrop, self.img, x0, x1, 0, H)
+            raster_mesh(self.mesh_s, self.mx, self.my, self.zkey, self.ztri, self.params, x0, x1, 0, H, stage)
+        shade_view3d(self.zkey, self.ztri, self.mesh_s, self.mesh_h, self.mesh_n, self.mx, self.my, self.lut,
+                     self.params, self.backdrop, self.img, x0, x1, 0, H)
         pos = np.asarray(frame.pos, dtype=np.float64).reshape(-1, 2)
         rpos, n_r = self._items("rpos", pos, 2)
         rx0, rx1, _, _ = lay.right
         shade_map(self.view_s, self.nvx, self.nvy, rpos, n_r, self.lut,
                   [v / 255.0 for v in cm.INK["voronoi"]], [v / 255.0 for v in cm.INK["frame"]],
-                  self.par, self.img, rx0, rx1, 0, H)
+                  self.params, self.img, rx0, rx1, 0, H)
         discs, segs = self._overlays(lay, scene, frame, pos)
         if self._pal_dirty:
             if self.pal.shape[0] != self._pal_np.shape[0]:
@@ -267,9 +256,9 @@ class Renderer:
         sf, ns = self._items("segs", segs, 8)
         _, _, ry0, ry1 = lay.right
         if ns:
-            ink_segments(sf, ns, self.ink, self.par, rx0, rx1, ry0, ry1)
+            ink_segments(sf, ns, self.ink, self.params, rx0, rx1, ry0, ry1)
         if nd:
-            ink_discs(df, nd, self.ink, self.par, rx0, rx1, ry0, ry1)
+            ink_discs(df, nd, self.ink, self.params, rx0, rx1, ry0, ry1)
         composite(self.img, self.ink, self.pal, self.labels, W, H)
         img = np.empty((H, W), dtype=np.uint32)
         rows_to_numpy(self.img, img)
@@ -284,7 +273,7 @@ class Renderer:
         key = (lay, scene.norm, scene.title, text)
         if key == self._labels_key:
             return
-        draw_backdrop(self.par, self.backdrop, lay.left[0], lay.left[1], 0, self.H)
+        draw_backdrop(self.params, self.backdrop, lay.left[0], lay.left[1], 0, self.H)
         if text:
             rgba = tx.label_layer(lay, scene, z_ticks(scene.norm), grid_step(max(scene.Lx, scene.Ly)))
         else:

@@ -1,21 +1,80 @@
-"""What the frame kernels share: the parameter vector Renderer.par (its slot
-names), depth-key and colour constants, the overlay layers, and small
-functions (colour lookup, bilinear sampling, edge weights, blending)."""
+"""What the frame kernels share: their parameters (FrameParams), depth-key
+and colour constants, the overlay layers, and small functions (colour
+lookup, bilinear sampling, edge weights, blending)."""
 
 
 import taichi as ti
 
 from .. import fmath
 
-# --- the parameter vector the kernels read (indices into Renderer.par) -------
-(P_MX0, P_MY0, P_MS, P_LX, P_LY, P_VMAX, P_LINC, P_LOGK,
- P_RX, P_RY, P_RZ, P_UX, P_UY, P_UZ, P_FX, P_FY, P_FZ,
- P_S3, P_O3X, P_O3Y, P_CX, P_CY, P_ZH, P_DMIN, P_DMAX,
- P_LX3, P_LY3, P_LZ3, P_MESHLINES, P_WALLX, P_WALLY, P_GRID,
- P_CBX0, P_CBX1, P_CBY0, P_CBY1, P_VOR_HW, P_NZT, P_AMB, P_DIF) = range(40)
-P_ZT = 40  # up to N_ZT z levels of the back walls' lines follow
-N_ZT = 8
-N_PAR = P_ZT + N_ZT
+vec2 = ti.types.vector(2, ti.f64)
+vec3 = ti.types.vector(3, ti.f64)
+N_Z_LEVELS = 8  # room for the back walls' z levels (layout.z_ticks gives 3 or 5)
+
+
+@ti.dataclass
+class FrameParams:
+    """What the kernels of a frame read, by name (Renderer.params). Each kernel
+    takes it as an argument: a field of it would mix 4- and 8-byte members,
+    which Taichi's SPIR-V backend misplaces (fields.py). The reals are f64
+    whatever the field precision; the flags are i32, 1 or 0, because with a
+    u1 member Taichi 1.7.4 on lavapipe failed to create the kernel's pipeline."""
+
+    # the top view: world (0, Ly) at pixel (map_x0, map_y0), map_scale pixels per world unit
+    map_x0: ti.f64
+    map_y0: ti.f64
+    map_scale: ti.f64
+    lx: ti.f64  # the domain [0, lx] x [0, ly]
+    ly: ti.f64
+    voronoi_half_width: ti.f64  # [px]
+    colourbar_x0: ti.f64  # the colour bar's box [px]
+    colourbar_x1: ti.f64
+    colourbar_y0: ti.f64
+    colourbar_y1: ti.f64
+    # the colour (and height) norm, colormap.Norm: v / vmax, or with logarithmic = 1
+    # sign(v) log(1 + |v| / linthresh) log_scale; clipped to [-1, 1]
+    logarithmic: ti.i32
+    vmax: ti.f64
+    linthresh: ti.f64
+    log_scale: ti.f64
+    # the 3D view (Layout.camera, Layout.view3d): a world point P, measured from
+    # (centre_x, centre_y, 0), is drawn at pixel (origin_x + scale P.right,
+    # origin_y - scale P.up), at depth P.forward
+    right: vec3
+    up: vec3
+    forward: vec3
+    scale: ti.f64  # [px per world unit]
+    origin_x: ti.f64
+    origin_y: ti.f64
+    centre_x: ti.f64
+    centre_y: ti.f64
+    z_half: ti.f64  # the box's half height: the norm's +-1
+    depth_min: ti.f64  # the depth range the depth keys quantise
+    depth_max: ti.f64
+    back_walls: vec2  # x of the back wall parallel to y, y of the one parallel to x (Layout.back_walls)
+    grid_step: ti.f64  # [world units] of the floor's and walls' lines
+    z_levels: ti.types.vector(N_Z_LEVELS, ti.f64)  # heights of the walls' level lines, the first n_z_levels
+    n_z_levels: ti.i32
+    light: vec3  # unit vector towards the light
+    ambient: ti.f64  # Lambert: shade = ambient + diffuse max(0, n . light)
+    diffuse: ti.f64
+    mesh_lines: ti.i32  # 1: the mesh's grid lines on the surface
+
+    @ti.func
+    def norm(self, v):
+        """Concentration -> [-1, 1] (colormap.Norm)."""
+        s = ti.f64(0.0)
+        if self.logarithmic:
+            s = ti.math.sign(v) * fmath.log(1.0 + ti.abs(v) / self.linthresh) * self.log_scale
+        else:
+            s = v / self.vmax
+        return ti.math.clamp(s, -1.0, 1.0)
+
+    @ti.func
+    def map_px(self, x, y):
+        """World (x, y) -> pixel (x, y) of the top view (Layout.to_px)."""
+        return self.map_x0 + x * self.map_scale, self.map_y0 + (self.ly - y) * self.map_scale
+
 
 DEPTH_BITS = 30
 ZMAX_SHIFT = 62  # "no triangle here" is 1 << 62, larger than any depth << 32 | id
@@ -30,17 +89,6 @@ L_EDGE, L_PATH, L_SENSOR, L_HALO, L_TRAIL, L_RING, L_OBSTACLE, L_SOURCE, L_ROBOT
 
 
 # --- small functions shared by the kernels -------------------------------------
-
-@ti.func
-def norm_value(v, vmax, c, logk):
-    """Concentration -> [-1, 1] (colormap.Norm): linear below c, logarithmic above."""
-    s = ti.f64(0.0)  # the view parameters are f64 whatever the field precision
-    if logk > 0:
-        s = ti.math.sign(v) * fmath.log(1.0 + ti.abs(v) / c) * logk
-    else:
-        s = v / vmax
-    return ti.math.clamp(s, -1.0, 1.0)
-
 
 @ti.func
 def lut_colour(lut: ti.template(), s):

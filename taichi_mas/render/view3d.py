@@ -5,10 +5,8 @@ backdrop, and the shaded 3D panel."""
 
 import taichi as ti
 
-from .shading import (BARY_EPS, BG, DEPTH_BITS, EDGE_GREY, FLOOR_GREY, GRID_GREY, P_AMB, P_CX, P_CY, P_DIF, P_DMAX,
-                      P_DMIN, P_FX, P_FY, P_FZ, P_GRID, P_LX, P_LX3, P_LY, P_LY3, P_LZ3, P_MESHLINES, P_NZT, P_O3X,
-                      P_O3Y, P_RX, P_RY, P_RZ, P_S3, P_UX, P_UY, P_UZ, P_WALLX, P_WALLY, P_ZH, P_ZT, WALL_GREY,
-                      ZMAX_SHIFT, blend, edge_weights, lut_colour, sample, triangle_nodes)
+from .shading import (BARY_EPS, BG, DEPTH_BITS, EDGE_GREY, FLOOR_GREY, GRID_GREY, WALL_GREY, ZMAX_SHIFT, FrameParams,
+                      blend, edge_weights, lut_colour, sample, triangle_nodes)
 
 # --- the field view and the 3D view ---------------------------------------------
 KEY64, DEPTH, TRIANGLE = range(3)  # raster_mesh's stages
@@ -64,42 +62,41 @@ def unpack(v):
 
 @ti.kernel
 def mesh_nodes(view_s: ti.template(), nvx: ti.i32, nvy: ti.i32, mesh_h: ti.template(), mesh_s: ti.template(),
-               mx: ti.i32, my: ti.i32, par: ti.template()):
+               mx: ti.i32, my: ti.i32, fp: FrameParams):
     """Height h = norm(rho) of each mesh node (bilinear in the normalised view) and its
     screen position (x, y, depth).
 
     Orthographic camera: right r, up u, forward f (away from the viewer);
-    world point P = (x - cx, y - cy, zh h); screen = O3 + S3 (P.r, -P.u); depth = P.f.
+    world point P = (x - cx, y - cy, zh h); screen = origin + scale (P.r, -P.u); depth = P.f.
     """
     for i in range(mx):
         for j in range(my):
             fx = i * (nvx - 1.0) / (mx - 1.0)
             fy = j * (nvy - 1.0) / (my - 1.0)
             h = sample(view_s, nvx, nvy, fx, fy)
-            x = i * par[P_LX] / (mx - 1.0) - par[P_CX]
-            y = j * par[P_LY] / (my - 1.0) - par[P_CY]
-            z = par[P_ZH] * h
+            x = i * fp.lx / (mx - 1.0) - fp.centre_x
+            y = j * fp.ly / (my - 1.0) - fp.centre_y
+            z = fp.z_half * h
+            r, u, f = fp.right, fp.up, fp.forward
             mesh_h[i, j] = ti.cast(h, ti.f32)
-            mesh_s[i, j, 0] = ti.cast(par[P_O3X] + par[P_S3] * (x * par[P_RX] + y * par[P_RY] + z * par[P_RZ]),
-                                      ti.f32)
-            mesh_s[i, j, 1] = ti.cast(par[P_O3Y] - par[P_S3] * (x * par[P_UX] + y * par[P_UY] + z * par[P_UZ]),
-                                      ti.f32)
-            mesh_s[i, j, 2] = ti.cast(x * par[P_FX] + y * par[P_FY] + z * par[P_FZ], ti.f32)
+            mesh_s[i, j, 0] = ti.cast(fp.origin_x + fp.scale * (x * r[0] + y * r[1] + z * r[2]), ti.f32)
+            mesh_s[i, j, 1] = ti.cast(fp.origin_y - fp.scale * (x * u[0] + y * u[1] + z * u[2]), ti.f32)
+            mesh_s[i, j, 2] = ti.cast(x * f[0] + y * f[1] + z * f[2], ti.f32)
 
 
 @ti.kernel
-def mesh_normals(mesh_h: ti.template(), mesh_n: ti.template(), mx: ti.i32, my: ti.i32, par: ti.template()):
+def mesh_normals(mesh_h: ti.template(), mesh_n: ti.template(), mx: ti.i32, my: ti.i32, fp: FrameParams):
     """Unit normals (-dz/dx, -dz/dy, 1)/|.| by central differences (one-sided at the edges)."""
     for i in range(mx):
-        dx = par[P_LX] / (mx - 1.0)
-        dy = par[P_LY] / (my - 1.0)
+        dx = fp.lx / (mx - 1.0)
+        dy = fp.ly / (my - 1.0)
         for j in range(my):
             i0 = ti.max(i - 1, 0)
             i1 = ti.min(i + 1, mx - 1)
             j0 = ti.max(j - 1, 0)
             j1 = ti.min(j + 1, my - 1)
-            zx = par[P_ZH] * (mesh_h[i1, j] - mesh_h[i0, j]) / ((i1 - i0) * dx)
-            zy = par[P_ZH] * (mesh_h[i, j1] - mesh_h[i, j0]) / ((j1 - j0) * dy)
+            zx = fp.z_half * (mesh_h[i1, j] - mesh_h[i0, j]) / ((i1 - i0) * dx)
+            zy = fp.z_half * (mesh_h[i, j1] - mesh_h[i, j0]) / ((j1 - j0) * dy)
             n = ti.Vector([-zx, -zy, 1.0]).normalized()
             for k in ti.static(range(3)):
                 mesh_n[i, j, k] = ti.cast(n[k], ti.f32)
@@ -107,7 +104,7 @@ def mesh_normals(mesh_h: ti.template(), mesh_n: ti.template(), mx: ti.i32, my: t
 
 @ti.kernel
 def raster_mesh(mesh_s: ti.template(), mx: ti.i32, my: ti.i32, zkey: ti.template(), ztri: ti.template(),
-                par: ti.template(), x0: ti.i32, x1: ti.i32, y0: ti.i32, y1: ti.i32, stage: ti.template()):
+                fp: FrameParams, x0: ti.i32, x1: ti.i32, y0: ti.i32, y1: ti.i32, stage: ti.template()):
     """Per pixel of the panel [x0, x1) x [y0, y1), the nearest fragment: the
     least depth, and at equal depth the least triangle, so the result does
     not depend on thread order. stage KEY64: zkey (i64) = atomic min of
@@ -125,8 +122,8 @@ def raster_mesh(mesh_s: ti.template(), mx: ti.i32, my: ti.i32, zkey: ti.template
             qx1 = ti.min(x1 - 1, ti.cast(ti.ceil(ti.max(ax, bx, cx)), ti.i32))
             qy0 = ti.max(y0, ti.cast(ti.floor(ti.min(ay, by, cy)), ti.i32))
             qy1 = ti.min(y1 - 1, ti.cast(ti.ceil(ti.max(ay, by, cy)), ti.i32))
-            dmin = par[P_DMIN]
-            dspan = par[P_DMAX] - par[P_DMIN]
+            dmin = fp.depth_min
+            dspan = fp.depth_max - fp.depth_min
             for py in range(qy0, qy1 + 1):
                 for px in range(qx0, qx1 + 1):
                     w0, w1, w2, area = edge_weights(ax, ay, bx, by, cx, cy, px + 0.5, py + 0.5)
@@ -155,20 +152,17 @@ def grid_line_dist(w, spacing):
 
 
 @ti.kernel
-def draw_backdrop(par: ti.template(), backdrop: ti.template(), x0: ti.i32, x1: ti.i32, y0: ti.i32, y1: ti.i32):
+def draw_backdrop(fp: FrameParams, backdrop: ti.template(), x0: ti.i32, x1: ti.i32, y0: ti.i32, y1: ti.i32):
     """The 3D panel without the surface: floor z = -zh and the two back walls, ray-cast per pixel
     (orthographic ray P0 + t f through the pixel), with grid lines, z levels and box edges.
     Drawn once per layout and colour range; the surface is drawn over it every frame."""
     for py in range(y0, y1):
-        r = ti.Vector([par[P_RX], par[P_RY], par[P_RZ]])
-        u = ti.Vector([par[P_UX], par[P_UY], par[P_UZ]])
-        f = ti.Vector([par[P_FX], par[P_FY], par[P_FZ]])
-        o3x, o3y, s3 = par[P_O3X], par[P_O3Y], par[P_S3]
-        centre = ti.Vector([par[P_CX], par[P_CY], 0.0])
-        Lx, Ly, zh = par[P_LX], par[P_LY], par[P_ZH]
-        g = par[P_GRID]
-        walls = ti.Vector([par[P_WALLX], par[P_WALLY]])
-        n_zt = ti.cast(par[P_NZT], ti.i32)
+        r, u, f = fp.right, fp.up, fp.forward
+        o3x, o3y, s3 = fp.origin_x, fp.origin_y, fp.scale
+        centre = ti.Vector([fp.centre_x, fp.centre_y, 0.0])
+        Lx, Ly, zh = fp.lx, fp.ly, fp.z_half
+        g = fp.grid_step
+        walls = fp.back_walls
         px_world = 1.0 / s3
         b_ = -(py + 0.5 - o3y) / s3
         for px in range(x0, x1):
@@ -198,8 +192,8 @@ def draw_backdrop(par: ti.template(), backdrop: ti.template(), x0: ti.i32, x1: t
                     if 0 <= other <= span and -zh <= q[2] <= zh and t < best:
                         best = t
                         dl = grid_line_dist(other, g)
-                        for k in range(n_zt):
-                            dl = ti.min(dl, ti.abs(q[2] - par[P_ZT + k]))
+                        for k in range(fp.n_z_levels):
+                            dl = ti.min(dl, ti.abs(q[2] - fp.z_levels[k]))
                         de = ti.min(ti.min(other, span - other), ti.min(q[2] + zh, zh - q[2]))
                         grey = blend(WALL_GREY, GRID_GREY, line_alpha(dl / px_world, 0.5))
                         grey = blend(grey, EDGE_GREY, line_alpha(de / px_world, 0.6))
@@ -232,16 +226,15 @@ def nearest_triangle(zkey: ti.template(), ztri: ti.template(), py, px):
 @ti.kernel
 def shade_view3d(zkey: ti.template(), ztri: ti.template(), mesh_s: ti.template(), mesh_h: ti.template(),
                  mesh_n: ti.template(),
-                 mx: ti.i32, my: ti.i32, lut: ti.template(), par: ti.template(), backdrop: ti.template(),
+                 mx: ti.i32, my: ti.i32, lut: ti.template(), fp: FrameParams, backdrop: ti.template(),
                  img: ti.template(), x0: ti.i32, x1: ti.i32, y0: ti.i32, y1: ti.i32):
     """Colour of each pixel of the 3D panel: the surface, else the (cached) floor, walls and background.
 
     Resets the visibility buffer behind itself, so the next frame starts clean.
     """
     for py in range(y0, y1):
-        L = ti.Vector([par[P_LX3], par[P_LY3], par[P_LZ3]])
-        lines = par[P_MESHLINES] > 0
-        amb, dif = par[P_AMB], par[P_DIF]
+        L = fp.light
+        amb, dif = fp.ambient, fp.diffuse
         for px in range(x0, x1):
             covered, tri = nearest_triangle(zkey, ztri, py, px)
             c = ti.Vector([BG[0], BG[1], BG[2]], dt=ti.f32)
@@ -258,7 +251,7 @@ def shade_view3d(zkey: ti.template(), ztri: ti.template(), mesh_s: ti.template()
                 n = n.normalized()
                 shade = amb + dif * ti.max(0.0, n.dot(L))
                 c = lut_colour(lut, h) * ti.cast(shade, ti.f32)
-                if lines:
+                if fp.mesh_lines:
                     # the two grid edges of the triangle (not its diagonal): distance in pixels
                     # to the edge opposite vertex k is |w_k| * 2|area| / |edge|
                     e_ab = ti.sqrt((bx - ax) ** 2 + (by - ay) ** 2)

@@ -63,14 +63,15 @@ def shade_map(view_s: ti.template(), nvx: ti.i32, nvy: ti.i32, rpos: ti.template
                 c = lut_colour(lut, sv)
                 if n_robots >= 2:
                     best = 0
-                    bd = ti.f64(1e300)
-                    for r in range(n_robots):
+                    bd = (wx - rpos[0, 0]) ** 2 + (wy - rpos[0, 1]) ** 2
+                    for r in range(1, n_robots):
                         d2 = (wx - rpos[r, 0]) ** 2 + (wy - rpos[r, 1]) ** 2
                         if d2 < bd:
                             bd = d2
                             best = r
                     bx, by = rpos[best, 0], rpos[best, 1]
-                    dmin = ti.f64(1e300)
+                    bounded = False  # a robot elsewhere than the nearest one, so cell best has a boundary
+                    dmin = ti.f64(0.0)
                     for r in range(n_robots):
                         if r != best:
                             ex = rpos[r, 0] - bx
@@ -78,9 +79,15 @@ def shade_map(view_s: ti.template(), nvx: ti.i32, nvy: ti.i32, rpos: ti.template
                             sep2 = ex * ex + ey * ey
                             if sep2 > 1e-24:
                                 d2 = (wx - rpos[r, 0]) ** 2 + (wy - rpos[r, 1]) ** 2
-                                dmin = ti.min(dmin, (d2 - bd) / (2.0 * ti.sqrt(sep2)))
-                    a = 0.85 * line_alpha(dmin * ms, vor_hw)
-                    c = blend(c, vor_ink, ti.cast(a, ti.f32))
+                                d = (d2 - bd) / (2.0 * ti.sqrt(sep2))
+                                if bounded:
+                                    dmin = ti.min(dmin, d)
+                                else:
+                                    dmin = d
+                                bounded = True
+                    if bounded:
+                        a = 0.85 * line_alpha(dmin * ms, vor_hw)
+                        c = blend(c, vor_ink, ti.cast(a, ti.f32))
             elif row_frame and -1.5 <= gx <= mw + 1.5:
                 c = frame_ink
             qx = px + 0.5

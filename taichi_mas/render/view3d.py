@@ -170,12 +170,14 @@ def draw_backdrop(fp: FrameParams, backdrop: ti.template(), x0: ti.i32, x1: ti.i
             # orthographic ray through the pixel: P0 on the view plane, direction f
             a_ = (px + 0.5 - o3x) / s3
             p0 = centre + a_ * r + b_ * u
-            best = ti.f64(1e30)
-            grey = ti.f64(-1.0)
+            hit = False  # the ray meets the floor or a wall
+            best = ti.f64(0.0)  # once hit: the ray parameter t of the nearest of them
+            grey = ti.f64(0.0)  # and its grey
             if ti.abs(f[2]) > 1e-9:  # floor z = -zh
                 t = (-zh - p0[2]) / f[2]
                 q = p0 + t * f
-                if 0 <= q[0] <= Lx and 0 <= q[1] <= Ly and t < best:
+                if 0 <= q[0] <= Lx and 0 <= q[1] <= Ly:
+                    hit = True
                     best = t
                     dl = ti.min(grid_line_dist(q[0], g), grid_line_dist(q[1], g))
                     de = ti.min(ti.min(q[0], Lx - q[0]), ti.min(q[1], Ly - q[1]))
@@ -189,7 +191,8 @@ def draw_backdrop(fp: FrameParams, backdrop: ti.template(), x0: ti.i32, x1: ti.i
                     q = p0 + t * f
                     other = q[1 - wall]
                     span = Ly if wall == 0 else Lx
-                    if 0 <= other <= span and -zh <= q[2] <= zh and t < best:
+                    if 0 <= other <= span and -zh <= q[2] <= zh and (not hit or t < best):
+                        hit = True
                         best = t
                         dl = grid_line_dist(other, g)
                         for k in range(fp.n_z_levels):
@@ -197,7 +200,7 @@ def draw_backdrop(fp: FrameParams, backdrop: ti.template(), x0: ti.i32, x1: ti.i
                         de = ti.min(ti.min(other, span - other), ti.min(q[2] + zh, zh - q[2]))
                         grey = blend(WALL_GREY, GRID_GREY, line_alpha(dl / px_world, 0.5))
                         grey = blend(grey, EDGE_GREY, line_alpha(de / px_world, 0.6))
-            if grey >= 0:
+            if hit:
                 c = ti.Vector([grey, grey, grey], dt=ti.f32)
             backdrop[py, px] = pack(c)
 
@@ -258,15 +261,12 @@ def shade_view3d(zkey: ti.template(), ztri: ti.template(), mesh_s: ti.template()
                     e_bc = ti.sqrt((cx - bx) ** 2 + (cy - by) ** 2)
                     e_ca = ti.sqrt((ax - cx) ** 2 + (ay - cy) ** 2)
                     a2 = ti.abs(area)
-                    d1 = 1e9
-                    d2 = 1e9
-                    if half == 0:  # grid edges ab (opposite c) and bc (opposite a)
-                        d1 = ti.abs(w2) * a2 / ti.max(e_ab, 1e-9)
-                        d2 = ti.abs(w0) * a2 / ti.max(e_bc, 1e-9)
-                    else:  # grid edges bc (opposite a) and ca (opposite b)
-                        d1 = ti.abs(w0) * a2 / ti.max(e_bc, 1e-9)
-                        d2 = ti.abs(w1) * a2 / ti.max(e_ca, 1e-9)
-                    a = 0.45 * line_alpha(ti.min(d1, d2), 0.45)
+                    d = ti.abs(w0) * a2 / ti.max(e_bc, 1e-9)  # bc (opposite a) is a grid edge of both halves
+                    if half == 0:  # the other, ab (opposite c)
+                        d = ti.min(d, ti.abs(w2) * a2 / ti.max(e_ab, 1e-9))
+                    else:  # ca (opposite b)
+                        d = ti.min(d, ti.abs(w1) * a2 / ti.max(e_ca, 1e-9))
+                    a = 0.45 * line_alpha(d, 0.45)
                     c = blend(c, ti.Vector([0.0, 0.0, 0.0], dt=ti.f32), ti.cast(a, ti.f32))
             else:
                 c = unpack(backdrop[py, px])

@@ -1,5 +1,5 @@
 """The geometry of a frame (NumPy, once per frame size): panel boxes, the 3D
-view's projection, the colour bar, grid and tick steps."""
+view's projection, the colour bar, grid and tick steps, the robots' size."""
 
 import math
 from dataclasses import dataclass
@@ -130,3 +130,9 @@ def z_ticks(norm: cm.Norm) -> list[float]:
     if 0 < norm.linthresh < 0.5 * norm.vmax:
         ticks += [-norm.linthresh, norm.linthresh]
     return sorted(ticks)
+
+
+def robot_radius_px(lay: Layout, n_robots: int) -> float:
+    """Big enough for a number inside while there are few robots; smaller for swarms."""
+    base = 8.5 * lay.ui
+    return base if n_robots <= 16 else max(2.5 * lay.ui, base * math.sqrt(16 / n_robots))

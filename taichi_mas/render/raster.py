@@ -44,7 +44,7 @@ from . import colormap as cm
 from . import text as tx
 from ..fields import fill_rows, rows_from_numpy, rows_to_numpy
 from ..runtime import llvm_backend
-from .layout import Layout, grid_step, z_ticks
+from .layout import Layout, grid_step, robot_radius_px, z_ticks
 from .map2d import composite, ink_discs, ink_segments, normalise_view, shade_map
 from .shading import (AMBIENT, DIFFUSE, L_EDGE, L_HALO, L_OBSTACLE, L_PATH, L_RING, L_ROBOT, L_SENSOR, L_SOURCE,
                       L_TRAIL, MESH_MAX, N_Z_LEVELS, ZMAX_SHIFT, FrameParams)
@@ -330,12 +330,6 @@ class Renderer:
         d = np.vstack(discs) if discs else np.zeros((0, 8))
         g = np.vstack(segs) if segs else np.zeros((0, 8))
         return d, g
-
-
-def robot_radius_px(lay: Layout, n_robots: int) -> float:
-    """Big enough for a number inside while there are few robots; smaller for swarms."""
-    base = 8.5 * lay.ui
-    return base if n_robots <= 16 else max(2.5 * lay.ui, base * math.sqrt(16 / n_robots))
 
 
 def get_renderer(width: int, height: int, nvx: int, nvy: int) -> Renderer:

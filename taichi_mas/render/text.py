@@ -15,6 +15,9 @@ from pathlib import Path
 import numpy as np
 from PIL import Image, ImageDraw, ImageFont
 
+from .colormap import INK, robot_colour
+from .layout import robot_radius_px
+
 TEXT = (30, 30, 30)
 MUTED = (90, 90, 90)
 
@@ -45,9 +48,6 @@ def fmt(v: float) -> str:
 
 def annotate(im: Image.Image, lay, frame) -> None:
     """What changes from frame to frame, drawn on the RGB image: the header numbers, robot numbers."""
-    from .colormap import robot_colour
-    from .raster import robot_radius_px
-
     d = ImageDraw.Draw(im)
     ui = lay.ui
     parts = [f"t = {frame.t:6.3f} s"]
@@ -101,8 +101,6 @@ def label_layer(lay, scene, ticks, grid: float) -> np.ndarray:
 def _segment_key(d: ImageDraw.ImageDraw, scene, x, y, f, ui) -> None:
     """Above the top view's right end, the key of the coloured edges: one
     entry per boundary segment type the run has (none without segments)."""
-    from .colormap import INK
-
     x = float(x)
     for kind in ("robin", "dirichlet"):
         if any(line[4] == kind for line in scene.boundary_lines):

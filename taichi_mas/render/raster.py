@@ -39,11 +39,14 @@ from dataclasses import dataclass, field
 
 import numpy as np
 import taichi as ti
+from PIL import Image
 
 from . import colormap as cm
 from . import text as tx
+from ..boundary import segment_lines
 from ..fields import fill_rows, rows_from_numpy, rows_to_numpy
-from ..runtime import llvm_backend
+from ..layouts import sensor_positions
+from ..runtime import cache, llvm_backend
 from .layout import Layout, grid_step, robot_radius_px, z_ticks
 from .map2d import composite, ink_discs, ink_segments, normalise_view, shade_map
 from .shading import (AMBIENT, DIFFUSE, L_EDGE, L_HALO, L_OBSTACLE, L_PATH, L_RING, L_ROBOT, L_SENSOR, L_SOURCE,
@@ -70,9 +73,6 @@ class Scene:
 
     @classmethod
     def from_scenario(cls, sc, norm: cm.Norm, sensors=None):
-        from ..boundary import segment_lines
-        from ..layouts import sensor_positions
-
         return cls(Lx=sc.grid.Lx, Ly=sc.grid.Ly, norm=norm,
                    sensors=sensor_positions(sc) if sensors is None else np.asarray(sensors).reshape(-1, 2),
                    obstacle_radius=np.array([o.radius for o in sc.obstacles], dtype=np.float64),
@@ -226,8 +226,6 @@ class Renderer:
 
     def draw_image(self, scene: Scene, frame: Frame, text: bool = True):
         """The frame as a Pillow RGB image (what the GIF writer quantises)."""
-        from PIL import Image
-
         lay = Layout(self.W, self.H, scene.Lx, scene.Ly)
         self._set_params(lay, scene.norm)
         self._set_labels(lay, scene, text)
@@ -335,8 +333,6 @@ class Renderer:
 def get_renderer(width: int, height: int, nvx: int, nvy: int) -> Renderer:
     """One Renderer (and one compilation of its kernels) per frame and view size,
     for this Taichi runtime (runtime.cache: a re-initialised Taichi frees every field)."""
-    from ..runtime import cache
-
     renderers = cache("renderers")
     key = (width, height, nvx, nvy)
     if key not in renderers:

@@ -144,9 +144,11 @@ class FrameRecorder(Tracker):
         self.n_robots = sim.shape.n_robots
         self.n_sensors = sim.shape.n_sensors
         self._n_total = sim.n_total
-        # every trail step is two segments (line and halo); sensors, obstacles, robots are discs
+        # every trail step is two segments (line and halo); sensors, obstacles, robots are discs;
+        # an obstacle's influence is a ring
         n_trail = sim.n_total // self.trail_every + 2
-        self.rnd.reserve(discs=sim.shape.n_sensors + 2 * len(self.sc.obstacles) + self.n_robots + 16,
+        self.rnd.reserve(discs=sim.shape.n_sensors + len(self.sc.obstacles) + self.n_robots + 16,
+                         rings=len(self.sc.obstacles),
                          segs=2 * self.n_robots * n_trail + 2 * len(self.sc.sources)
                          + sum(len(o.waypoints) for o in self.sc.obstacles) + 16)
         self.trail = np.zeros((self.n_robots, 64, 2))

@@ -104,12 +104,22 @@ def ink_key(layer, cov, colour):
     return (layer << 24) | (a << 16) | colour
 
 
+@ti.func
+def disc_box(cxp, cyp, ext, x0, x1, y0, y1):
+    """The pixels within ext of (cxp, cyp) on both axes, clipped to the panel [x0, x1) x [y0, y1)."""
+    qx0 = ti.max(x0, ti.cast(ti.floor(cxp - ext), ti.i32))
+    qx1 = ti.min(x1 - 1, ti.cast(ti.ceil(cxp + ext), ti.i32))
+    qy0 = ti.max(y0, ti.cast(ti.floor(cyp - ext), ti.i32))
+    qy1 = ti.min(y1 - 1, ti.cast(ti.ceil(cyp + ext), ti.i32))
+    return qx0, qx1, qy0, qy1
+
+
 @ti.kernel
 def ink_discs(discs: ti.template(), n: ti.i32, ink: ti.template(), fp: FrameParams,
               x0: ti.i32, x1: ti.i32, y0: ti.i32, y1: ti.i32):
-    """Filled discs (fill >= 0) with an outline, or rings (fill < 0), optionally dashed.
+    """Filled discs with an outline.
 
-    discs[k] = (x, y [world], radius [px], outline width [px], fill colour, outline colour, layer, dashes).
+    discs[k] = (x, y [world], radius [px], outline width [px], fill colour, outline colour, layer).
     Coverage of the disc edge: clamp(R + 1/2 - d, 0, 1) (one-pixel antialiasing).
     """
     for k in range(n):
@@ -119,29 +129,45 @@ def ink_discs(discs: ti.template(), n: ti.i32, ink: ti.template(), fp: FramePara
         fill = ti.cast(discs[k, 4], ti.i32)
         line = ti.cast(discs[k, 5], ti.i32)
         layer = ti.cast(discs[k, 6], ti.i32)
-        dashes = ti.cast(discs[k, 7], ti.i32)
-        ext = R + ow + 1.0
-        qx0 = ti.max(x0, ti.cast(ti.floor(cxp - ext), ti.i32))
-        qx1 = ti.min(x1 - 1, ti.cast(ti.ceil(cxp + ext), ti.i32))
-        qy0 = ti.max(y0, ti.cast(ti.floor(cyp - ext), ti.i32))
-        qy1 = ti.min(y1 - 1, ti.cast(ti.ceil(cyp + ext), ti.i32))
+        qx0, qx1, qy0, qy1 = disc_box(cxp, cyp, R + ow + 1.0, x0, x1, y0, y1)
         for py in range(qy0, qy1 + 1):
             for px in range(qx0, qx1 + 1):
                 dx = px + 0.5 - cxp
                 dy = py + 0.5 - cyp
                 d = ti.sqrt(dx * dx + dy * dy)
-                cov = ti.f64(0.0)
+                cov = ti.math.clamp(R + 0.5 - d, 0.0, 1.0)
                 colour = line
-                if fill >= 0:
-                    cov = ti.math.clamp(R + 0.5 - d, 0.0, 1.0)
-                    if d < R - ow:
-                        colour = fill
-                else:
-                    cov = line_alpha(ti.abs(d - R), 0.5 * ow)
-                    if dashes > 0:
-                        ang = fmath.atan2(dy, dx) + math.pi
-                        if ti.cast(ti.floor(ang / (2 * math.pi) * 2 * dashes), ti.i32) % 2 == 1:
-                            cov = 0.0
+                if d < R - ow:
+                    colour = fill
+                if cov > 0.0:
+                    ti.atomic_max(ink[py, px], ink_key(layer, cov, colour))
+
+
+@ti.kernel
+def ink_rings(rings: ti.template(), n: ti.i32, ink: ti.template(), fp: FrameParams,
+              x0: ti.i32, x1: ti.i32, y0: ti.i32, y1: ti.i32):
+    """Circles drawn as a line, solid or dashed.
+
+    rings[k] = (x, y [world], radius [px], line width [px], colour, layer, dashes around: 0 for a solid line).
+    """
+    for k in range(n):
+        cxp, cyp = fp.map_px(rings[k, 0], rings[k, 1])
+        R = ti.cast(rings[k, 2], ti.f64)
+        w = ti.cast(rings[k, 3], ti.f64)
+        colour = ti.cast(rings[k, 4], ti.i32)
+        layer = ti.cast(rings[k, 5], ti.i32)
+        dashes = ti.cast(rings[k, 6], ti.i32)
+        qx0, qx1, qy0, qy1 = disc_box(cxp, cyp, R + w + 1.0, x0, x1, y0, y1)
+        for py in range(qy0, qy1 + 1):
+            for px in range(qx0, qx1 + 1):
+                dx = px + 0.5 - cxp
+                dy = py + 0.5 - cyp
+                d = ti.sqrt(dx * dx + dy * dy)
+                cov = line_alpha(ti.abs(d - R), 0.5 * w)
+                if dashes > 0:
+                    ang = fmath.atan2(dy, dx) + math.pi
+                    if ti.cast(ti.floor(ang / (2 * math.pi) * 2 * dashes), ti.i32) % 2 == 1:
+                        cov = 0.0
                 if cov > 0.0:
                     ti.atomic_max(ink[py, px], ink_key(layer, cov, colour))
 

@@ -22,8 +22,9 @@ How a frame is made (one launch each, parallel over pixel rows or items):
 3. Top view: ``shade_map`` colours each pixel from the field and draws the
    Voronoi boundaries as the exact distance to the bisector of the nearest
    robot and each other robot.
-4. Overlays: ``ink_discs`` and ``ink_segments`` keep, per pixel, the atomic
-   max of ``layer << 24 | coverage << 16 | colour`` (again order-free);
+4. Overlays: ``ink_discs``, ``ink_rings`` and ``ink_segments`` keep, per
+   pixel, the atomic max of ``layer << 24 | coverage << 16 | colour`` (again
+   order-free);
    ``composite`` blends the winner and the cached label layer over the base.
 
 Text that is the same in every frame is drawn once by :mod:`.text` (Pillow)
@@ -48,7 +49,7 @@ from ..fields import fill_rows, rows_from_numpy, rows_to_numpy
 from ..layouts import sensor_positions
 from ..runtime import cache, llvm_backend
 from .layout import Layout, grid_step, robot_radius_px, z_ticks
-from .map2d import composite, ink_discs, ink_segments, normalise_view, shade_map
+from .map2d import composite, ink_discs, ink_rings, ink_segments, normalise_view, shade_map
 from .shading import (AMBIENT, DIFFUSE, L_EDGE, L_HALO, L_OBSTACLE, L_PATH, L_RING, L_ROBOT, L_SENSOR, L_SOURCE,
                       L_TRAIL, MESH_MAX, N_Z_LEVELS, ZMAX_SHIFT, FrameParams)
 from .view3d import (DEPTH, KEY64, NONE32, TRIANGLE, draw_backdrop, max_abs, mesh_nodes, mesh_normals, raster_mesh,
@@ -99,6 +100,9 @@ class Frame:
 class Renderer:
     """The fields of one frame size and one view size; draws Frames of a Scene."""
 
+    # columns of the item fields: robot positions, and the rows of ink_discs, ink_rings, ink_segments
+    COLUMNS = {"rpos": 2, "discs": 7, "rings": 7, "segs": 8}
+
     def __init__(self, width: int, height: int, nvx: int, nvy: int, key64: bool | None = None):
         if nvx < 2 or nvy < 2:
             raise ValueError(f"the field view needs at least 2 x 2 nodes, got {nvx} x {nvy} "
@@ -131,8 +135,8 @@ class Renderer:
         self._pal_index: dict = {}
         self.pal = ti.field(ti.f32, shape=(64, 3))
         self._pal_np = np.zeros((64, 3), dtype=np.float32)
-        self.discs = self.segs = self.rpos = None
-        self._caps = {"discs": 0, "segs": 0, "rpos": 0}
+        self.discs = self.rings = self.segs = self.rpos = None
+        self._caps = {name: 0 for name in self.COLUMNS}
         self._src = {}
 
     # --- inputs ---------------------------------------------------------------------
@@ -174,25 +178,25 @@ class Renderer:
             self._pal_dirty = True
         return k
 
-    def reserve(self, discs: int = 0, segs: int = 0) -> None:
+    def reserve(self, discs: int = 0, rings: int = 0, segs: int = 0) -> None:
         """Room for this many overlay items, so that a run's growing trails never reallocate
         (a new field means compiling the kernel that draws it again)."""
-        for name, n, width in (("discs", discs, 8), ("segs", segs, 8)):
+        for name, n in (("discs", discs), ("rings", rings), ("segs", segs)):
             if n > self._caps[name]:
-                self._alloc(name, n, width)
+                self._alloc(name, n)
 
-    def _alloc(self, name: str, n: int, width: int) -> None:
+    def _alloc(self, name: str, n: int) -> None:
         cap = max(16, 1 << max(0, n - 1).bit_length())
-        setattr(self, name, ti.field(ti.f32, shape=(cap, width)))
+        setattr(self, name, ti.field(ti.f32, shape=(cap, self.COLUMNS[name])))
         self._caps[name] = cap
 
-    def _items(self, name: str, rows: np.ndarray, width: int):
+    def _items(self, name: str, rows: np.ndarray):
         """Upload overlay items into a field of at least len(rows) rows (capacity grows by doubling)."""
         n = len(rows)
         if n > self._caps[name] or getattr(self, name) is None:
-            self._alloc(name, n, width)
+            self._alloc(name, n)
         if n:
-            buf = np.zeros((self._caps[name], width), dtype=np.float32)
+            buf = np.zeros((self._caps[name], self.COLUMNS[name]), dtype=np.float32)
             buf[:n] = rows
             getattr(self, name).from_numpy(buf)
         return getattr(self, name), n
@@ -239,24 +243,27 @@ class Renderer:
         shade_view3d(self.zkey, self.ztri, self.mesh_s, self.mesh_h, self.mesh_n, self.mx, self.my, self.lut,
                      self.params, self.backdrop, self.img, x0, x1, 0, H)
         pos = np.asarray(frame.pos, dtype=np.float64).reshape(-1, 2)
-        rpos, n_r = self._items("rpos", pos, 2)
+        rpos, n_r = self._items("rpos", pos)
         rx0, rx1, _, _ = lay.right
         shade_map(self.view_s, self.nvx, self.nvy, rpos, n_r, self.lut,
                   [v / 255.0 for v in cm.INK["voronoi"]], [v / 255.0 for v in cm.INK["frame"]],
                   self.params, self.img, rx0, rx1, 0, H)
-        discs, segs = self._overlays(lay, scene, frame, pos)
+        discs, rings, segs = self._overlays(lay, scene, frame, pos)
         if self._pal_dirty:
             if self.pal.shape[0] != self._pal_np.shape[0]:
                 self.pal = ti.field(ti.f32, shape=self._pal_np.shape)
             self.pal.from_numpy(self._pal_np)
             self._pal_dirty = False
-        df, nd = self._items("discs", discs, 8)
-        sf, ns = self._items("segs", segs, 8)
+        df, nd = self._items("discs", discs)
+        rf, nr = self._items("rings", rings)
+        sf, ns = self._items("segs", segs)
         _, _, ry0, ry1 = lay.right
         if ns:
             ink_segments(sf, ns, self.ink, self.params, rx0, rx1, ry0, ry1)
         if nd:
             ink_discs(df, nd, self.ink, self.params, rx0, rx1, ry0, ry1)
+        if nr:
+            ink_rings(rf, nr, self.ink, self.params, rx0, rx1, ry0, ry1)
         composite(self.img, self.ink, self.pal, self.labels, W, H)
         img = np.empty((H, W), dtype=np.uint32)
         rows_to_numpy(self.img, img)
@@ -282,17 +289,17 @@ class Renderer:
     _pal_dirty = True
 
     def _overlays(self, lay: Layout, scene: Scene, frame: Frame, pos: np.ndarray):
-        """Rows of ink_discs and ink_segments for one frame (world coordinates, pixel sizes)."""
+        """Rows of ink_discs, ink_rings and ink_segments for one frame (world coordinates, pixel sizes)."""
         ui = lay.ui
         s = lay.map_rect[2]
-        discs, segs = [], []
+        discs, rings, segs = [], [], []
         for x0, y0, x1, y1, kind in scene.boundary_lines:  # a coloured edge over the nodes a segment holds
             segs.append(np.array([[x0, y0, x1, y1, 4.5 * ui, self._colour(cm.INK[kind]), L_EDGE, 0]]))
         q = scene.sensors if frame.sensors is None else frame.sensors
         # sensors only where they stay apart on screen
         if len(q) and s * math.sqrt(scene.Lx * scene.Ly / len(q)) >= 4.0:
             c = self._colour(cm.INK["sensor"])
-            discs.append(np.column_stack([q, np.full((len(q), 6), (1.25 * ui, 0.0, c, c, L_SENSOR, 0))]))
+            discs.append(np.column_stack([q, np.full((len(q), 5), (1.25 * ui, 0.0, c, c, L_SENSOR))]))
         for path in scene.obstacle_paths:
             if len(path) > 1:
                 c = self._colour(cm.INK["path"])
@@ -314,8 +321,8 @@ class Renderer:
         ring = self._colour(cm.INK["influence"])
         for k, o in enumerate(np.asarray(frame.obstacles).reshape(-1, 2)):
             rad = scene.obstacle_radius[k] if k < len(scene.obstacle_radius) else 0.0
-            discs.append(np.array([[o[0], o[1], max(rad * s, 4.5 * ui), 0.0, black, black, L_OBSTACLE, 0]]))
-            discs.append(np.array([[o[0], o[1], (rad + scene.influence) * s, 1.3 * ui, -1, ring, L_RING, 12]]))
+            discs.append(np.array([[o[0], o[1], max(rad * s, 4.5 * ui), 0.0, black, black, L_OBSTACLE]]))
+            rings.append(np.array([[o[0], o[1], (rad + scene.influence) * s, 1.3 * ui, ring, L_RING, 12]]))
         src = self._colour(cm.INK["source"])
         arm = 6.0 * ui / s
         for p in np.asarray(frame.sources).reshape(-1, 2):
@@ -324,10 +331,9 @@ class Renderer:
         dark = self._colour(cm.INK["black"])
         for r, p in enumerate(pos):
             c = self._colour(cm.robot_colour(r))
-            discs.append(np.array([[p[0], p[1], robot_radius_px(lay, len(pos)), 1.4 * ui, c, dark, L_ROBOT, 0]]))
-        d = np.vstack(discs) if discs else np.zeros((0, 8))
-        g = np.vstack(segs) if segs else np.zeros((0, 8))
-        return d, g
+            discs.append(np.array([[p[0], p[1], robot_radius_px(lay, len(pos)), 1.4 * ui, c, dark, L_ROBOT]]))
+        return tuple(np.vstack(rows) if rows else np.zeros((0, self.COLUMNS[name]))
+                     for name, rows in (("discs", discs), ("rings", rings), ("segs", segs)))
 
 
 def get_renderer(width: int, height: int, nvx: int, nvy: int) -> Renderer:

@@ -6,42 +6,40 @@ import math
 import taichi as ti
 
 from .. import fmath
-from .shading import (BG, P_CBX0, P_CBX1, P_CBY0, P_CBY1, P_LINC, P_LOGK, P_LX, P_LY, P_MS, P_MX0, P_MY0, P_VMAX,
-                      P_VOR_HW, blend, lut_colour, norm_value)
+from .shading import BG, FrameParams, blend, lut_colour
 from .view3d import line_alpha, pack, unpack
 
 # --- the top view and the overlays ----------------------------------------------
 
 @ti.kernel
-def normalise_view(view: ti.template(), view_s: ti.template(), nvx: ti.i32, nvy: ti.i32, par: ti.template()):
+def normalise_view(view: ti.template(), view_s: ti.template(), nvx: ti.i32, nvy: ti.i32, fp: FrameParams):
     """view_s = norm(view) per node, so the pixels interpolate s instead of taking a log each."""
     for a in range(nvx):
-        vmax, c, logk = par[P_VMAX], par[P_LINC], par[P_LOGK]
         for b in range(nvy):
-            view_s[a, b] = ti.cast(norm_value(ti.cast(view[a, b], ti.f64), vmax, c, logk), ti.f32)
+            view_s[a, b] = ti.cast(fp.norm(ti.cast(view[a, b], ti.f64)), ti.f32)
 
 
 @ti.kernel
 def shade_map(view_s: ti.template(), nvx: ti.i32, nvy: ti.i32, rpos: ti.template(), n_robots: ti.i32,
               lut: ti.template(), vor_ink: ti.types.vector(3, ti.f32), frame_ink: ti.types.vector(3, ti.f32),
-              par: ti.template(), img: ti.template(), x0: ti.i32, x1: ti.i32, y0: ti.i32, y1: ti.i32):
+              fp: FrameParams, img: ti.template(), x0: ti.i32, x1: ti.i32, y0: ti.i32, y1: ti.i32):
     """Top view: field colour at each pixel centre, Voronoi boundaries, the colour bar, frames.
 
-    World (x, y) of pixel (px, py): x = (px + 1/2 - MX0)/MS, y = Ly - (py + 1/2 - MY0)/MS;
+    World (x, y) of pixel (px, py): x = (px + 1/2 - map_x0)/map_scale, y = Ly - (py + 1/2 - map_y0)/map_scale;
     colour = table(bilinear of the normalised node values view_s).
     Voronoi: with i the nearest robot (ties to the lower index), the distance to
     the boundary of cell i is min over k != i of (|q-p_k|^2 - |q-p_i|^2) / (2 |p_k - p_i|),
     the distance to the bisector of i and k.
     """
     for py in range(y0, y1):
-        ms = par[P_MS]
-        Lx, Ly = par[P_LX], par[P_LY]
-        mx0 = par[P_MX0]
+        ms = fp.map_scale
+        Lx, Ly = fp.lx, fp.ly
+        mx0 = fp.map_x0
         mw = Lx * ms
         mh = Ly * ms
-        vor_hw = par[P_VOR_HW]
-        cbx0, cbx1, cby0, cby1 = par[P_CBX0], par[P_CBX1], par[P_CBY0], par[P_CBY1]
-        gy = py + 0.5 - par[P_MY0]
+        vor_hw = fp.voronoi_half_width
+        cbx0, cbx1, cby0, cby1 = fp.colourbar_x0, fp.colourbar_x1, fp.colourbar_y0, fp.colourbar_y1
+        gy = py + 0.5 - fp.map_y0
         wy = Ly - gy / ms
         row_in = 0 <= gy <= mh
         row_frame = -1.5 <= gy <= mh + 1.5
@@ -65,14 +63,15 @@ def shade_map(view_s: ti.template(), nvx: ti.i32, nvy: ti.i32, rpos: ti.template
                 c = lut_colour(lut, sv)
                 if n_robots >= 2:
                     best = 0
-                    bd = ti.f64(1e300)
-                    for r in range(n_robots):
+                    bd = (wx - rpos[0, 0]) ** 2 + (wy - rpos[0, 1]) ** 2
+                    for r in range(1, n_robots):
                         d2 = (wx - rpos[r, 0]) ** 2 + (wy - rpos[r, 1]) ** 2
                         if d2 < bd:
                             bd = d2
                             best = r
                     bx, by = rpos[best, 0], rpos[best, 1]
-                    dmin = ti.f64(1e300)
+                    bounded = False  # a robot elsewhere than the nearest one, so cell best has a boundary
+                    dmin = ti.f64(0.0)
                     for r in range(n_robots):
                         if r != best:
                             ex = rpos[r, 0] - bx
@@ -80,9 +79,15 @@ def shade_map(view_s: ti.template(), nvx: ti.i32, nvy: ti.i32, rpos: ti.template
                             sep2 = ex * ex + ey * ey
                             if sep2 > 1e-24:
                                 d2 = (wx - rpos[r, 0]) ** 2 + (wy - rpos[r, 1]) ** 2
-                                dmin = ti.min(dmin, (d2 - bd) / (2.0 * ti.sqrt(sep2)))
-                    a = 0.85 * line_alpha(dmin * ms, vor_hw)
-                    c = blend(c, vor_ink, ti.cast(a, ti.f32))
+                                d = (d2 - bd) / (2.0 * ti.sqrt(sep2))
+                                if bounded:
+                                    dmin = ti.min(dmin, d)
+                                else:
+                                    dmin = d
+                                bounded = True
+                    if bounded:
+                        a = 0.85 * line_alpha(dmin * ms, vor_hw)
+                        c = blend(c, vor_ink, ti.cast(a, ti.f32))
             elif row_frame and -1.5 <= gx <= mw + 1.5:
                 c = frame_ink
             qx = px + 0.5
@@ -99,58 +104,81 @@ def ink_key(layer, cov, colour):
     return (layer << 24) | (a << 16) | colour
 
 
-@ti.kernel
-def ink_discs(discs: ti.template(), n: ti.i32, ink: ti.template(), par: ti.template(),
-              x0: ti.i32, x1: ti.i32, y0: ti.i32, y1: ti.i32):
-    """Filled discs (fill >= 0) with an outline, or rings (fill < 0), optionally dashed.
+@ti.func
+def disc_box(cxp, cyp, ext, x0, x1, y0, y1):
+    """The pixels within ext of (cxp, cyp) on both axes, clipped to the panel [x0, x1) x [y0, y1)."""
+    qx0 = ti.max(x0, ti.cast(ti.floor(cxp - ext), ti.i32))
+    qx1 = ti.min(x1 - 1, ti.cast(ti.ceil(cxp + ext), ti.i32))
+    qy0 = ti.max(y0, ti.cast(ti.floor(cyp - ext), ti.i32))
+    qy1 = ti.min(y1 - 1, ti.cast(ti.ceil(cyp + ext), ti.i32))
+    return qx0, qx1, qy0, qy1
 
-    discs[k] = (x, y [world], radius [px], outline width [px], fill colour, outline colour, layer, dashes).
+
+@ti.kernel
+def ink_discs(discs: ti.template(), n: ti.i32, ink: ti.template(), fp: FrameParams,
+              x0: ti.i32, x1: ti.i32, y0: ti.i32, y1: ti.i32):
+    """Filled discs with an outline.
+
+    discs[k] = (x, y [world], radius [px], outline width [px], fill colour, outline colour, layer).
     Coverage of the disc edge: clamp(R + 1/2 - d, 0, 1) (one-pixel antialiasing).
     """
     for k in range(n):
-        cxp = par[P_MX0] + discs[k, 0] * par[P_MS]
-        cyp = par[P_MY0] + (par[P_LY] - discs[k, 1]) * par[P_MS]
+        cxp, cyp = fp.map_px(discs[k, 0], discs[k, 1])
         R = ti.cast(discs[k, 2], ti.f64)
         ow = ti.cast(discs[k, 3], ti.f64)
         fill = ti.cast(discs[k, 4], ti.i32)
         line = ti.cast(discs[k, 5], ti.i32)
         layer = ti.cast(discs[k, 6], ti.i32)
-        dashes = ti.cast(discs[k, 7], ti.i32)
-        ext = R + ow + 1.0
-        qx0 = ti.max(x0, ti.cast(ti.floor(cxp - ext), ti.i32))
-        qx1 = ti.min(x1 - 1, ti.cast(ti.ceil(cxp + ext), ti.i32))
-        qy0 = ti.max(y0, ti.cast(ti.floor(cyp - ext), ti.i32))
-        qy1 = ti.min(y1 - 1, ti.cast(ti.ceil(cyp + ext), ti.i32))
+        qx0, qx1, qy0, qy1 = disc_box(cxp, cyp, R + ow + 1.0, x0, x1, y0, y1)
         for py in range(qy0, qy1 + 1):
             for px in range(qx0, qx1 + 1):
                 dx = px + 0.5 - cxp
                 dy = py + 0.5 - cyp
                 d = ti.sqrt(dx * dx + dy * dy)
-                cov = ti.f64(0.0)
+                cov = ti.math.clamp(R + 0.5 - d, 0.0, 1.0)
                 colour = line
-                if fill >= 0:
-                    cov = ti.math.clamp(R + 0.5 - d, 0.0, 1.0)
-                    if d < R - ow:
-                        colour = fill
-                else:
-                    cov = line_alpha(ti.abs(d - R), 0.5 * ow)
-                    if dashes > 0:
-                        ang = fmath.atan2(dy, dx) + math.pi
-                        if ti.cast(ti.floor(ang / (2 * math.pi) * 2 * dashes), ti.i32) % 2 == 1:
-                            cov = 0.0
+                if d < R - ow:
+                    colour = fill
                 if cov > 0.0:
                     ti.atomic_max(ink[py, px], ink_key(layer, cov, colour))
 
 
 @ti.kernel
-def ink_segments(segs: ti.template(), n: ti.i32, ink: ti.template(), par: ti.template(),
+def ink_rings(rings: ti.template(), n: ti.i32, ink: ti.template(), fp: FrameParams,
+              x0: ti.i32, x1: ti.i32, y0: ti.i32, y1: ti.i32):
+    """Circles drawn as a line, solid or dashed.
+
+    rings[k] = (x, y [world], radius [px], line width [px], colour, layer, dashes around: 0 for a solid line).
+    """
+    for k in range(n):
+        cxp, cyp = fp.map_px(rings[k, 0], rings[k, 1])
+        R = ti.cast(rings[k, 2], ti.f64)
+        w = ti.cast(rings[k, 3], ti.f64)
+        colour = ti.cast(rings[k, 4], ti.i32)
+        layer = ti.cast(rings[k, 5], ti.i32)
+        dashes = ti.cast(rings[k, 6], ti.i32)
+        qx0, qx1, qy0, qy1 = disc_box(cxp, cyp, R + w + 1.0, x0, x1, y0, y1)
+        for py in range(qy0, qy1 + 1):
+            for px in range(qx0, qx1 + 1):
+                dx = px + 0.5 - cxp
+                dy = py + 0.5 - cyp
+                d = ti.sqrt(dx * dx + dy * dy)
+                cov = line_alpha(ti.abs(d - R), 0.5 * w)
+                if dashes > 0:
+                    ang = fmath.atan2(dy, dx) + math.pi
+                    if ti.cast(ti.floor(ang / (2 * math.pi) * 2 * dashes), ti.i32) % 2 == 1:
+                        cov = 0.0
+                if cov > 0.0:
+                    ti.atomic_max(ink[py, px], ink_key(layer, cov, colour))
+
+
+@ti.kernel
+def ink_segments(segs: ti.template(), n: ti.i32, ink: ti.template(), fp: FrameParams,
                  x0: ti.i32, x1: ti.i32, y0: ti.i32, y1: ti.i32):
     """Line segments with round caps: segs[k] = (x0, y0, x1, y1 [world], width [px], colour, layer, dash [px])."""
     for k in range(n):
-        ax = par[P_MX0] + segs[k, 0] * par[P_MS]
-        ay = par[P_MY0] + (par[P_LY] - segs[k, 1]) * par[P_MS]
-        bx = par[P_MX0] + segs[k, 2] * par[P_MS]
-        by = par[P_MY0] + (par[P_LY] - segs[k, 3]) * par[P_MS]
+        ax, ay = fp.map_px(segs[k, 0], segs[k, 1])
+        bx, by = fp.map_px(segs[k, 2], segs[k, 3])
         hw = 0.5 * ti.cast(segs[k, 4], ti.f64)
         colour = ti.cast(segs[k, 5], ti.i32)
         layer = ti.cast(segs[k, 6], ti.i32)

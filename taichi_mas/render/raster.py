@@ -22,8 +22,9 @@ How a frame is made (one launch each, parallel over pixel rows or items):
 3. Top view: ``shade_map`` colours each pixel from the field and draws the
    Voronoi boundaries as the exact distance to the bisector of the nearest
    robot and each other robot.
-4. Overlays: ``ink_discs`` and ``ink_segments`` keep, per pixel, the atomic
-   max of ``layer << 24 | coverage << 16 | colour`` (again order-free);
+4. Overlays: ``ink_discs``, ``ink_rings`` and ``ink_segments`` keep, per
+   pixel, the atomic max of ``layer << 24 | coverage << 16 | colour`` (again
+   order-free);
    ``composite`` blends the winner and the cached label layer over the base.
 
 Text that is the same in every frame is drawn once by :mod:`.text` (Pillow)
@@ -39,18 +40,18 @@ from dataclasses import dataclass, field
 
 import numpy as np
 import taichi as ti
+from PIL import Image
 
 from . import colormap as cm
 from . import text as tx
+from ..boundary import segment_lines
 from ..fields import fill_rows, rows_from_numpy, rows_to_numpy
-from ..runtime import llvm_backend
-from .layout import Layout, grid_step, z_ticks
-from .map2d import composite, ink_discs, ink_segments, normalise_view, shade_map
+from ..layouts import sensor_positions
+from ..runtime import cache, llvm_backend
+from .layout import Layout, grid_step, robot_radius_px, z_ticks
+from .map2d import composite, ink_discs, ink_rings, ink_segments, normalise_view, shade_map
 from .shading import (AMBIENT, DIFFUSE, L_EDGE, L_HALO, L_OBSTACLE, L_PATH, L_RING, L_ROBOT, L_SENSOR, L_SOURCE,
-                      L_TRAIL,                       MESH_MAX, N_PAR, N_ZT, P_AMB, P_CBX0, P_CBX1, P_CBY0, P_CBY1, P_CX, P_CY, P_DIF, P_DMAX, P_DMIN,
-                      P_FX, P_FZ, P_GRID, P_LINC, P_LOGK, P_LX, P_LX3, P_LY, P_LZ3, P_MESHLINES, P_MS, P_MX0, P_MY0,
-                      P_NZT, P_O3X, P_O3Y, P_RX, P_RZ, P_S3, P_UX, P_UZ, P_VMAX, P_VOR_HW, P_WALLX, P_WALLY, P_ZH,
-                      P_ZT, ZMAX_SHIFT)
+                      L_TRAIL, MESH_MAX, N_Z_LEVELS, ZMAX_SHIFT, FrameParams)
 from .view3d import (DEPTH, KEY64, NONE32, TRIANGLE, draw_backdrop, max_abs, mesh_nodes, mesh_normals, raster_mesh,
                      resample_field, shade_view3d)
 
@@ -73,9 +74,6 @@ class Scene:
 
     @classmethod
     def from_scenario(cls, sc, norm: cm.Norm, sensors=None):
-        from ..boundary import segment_lines
-        from ..layouts import sensor_positions
-
         return cls(Lx=sc.grid.Lx, Ly=sc.grid.Ly, norm=norm,
                    sensors=sensor_positions(sc) if sensors is None else np.asarray(sensors).reshape(-1, 2),
                    obstacle_radius=np.array([o.radius for o in sc.obstacles], dtype=np.float64),
@@ -102,6 +100,9 @@ class Frame:
 class Renderer:
     """The fields of one frame size and one view size; draws Frames of a Scene."""
 
+    # columns of the item fields: robot positions, and the rows of ink_discs, ink_rings, ink_segments
+    COLUMNS = {"rpos": 2, "discs": 7, "rings": 7, "segs": 8}
+
     def __init__(self, width: int, height: int, nvx: int, nvy: int, key64: bool | None = None):
         if nvx < 2 or nvy < 2:
             raise ValueError(f"the field view needs at least 2 x 2 nodes, got {nvx} x {nvy} "
@@ -127,7 +128,6 @@ class Renderer:
         self.mesh_h = ti.field(ti.f32, shape=(self.mx, self.my))
         self.mesh_s = ti.field(ti.f32, shape=(self.mx, self.my, 3))
         self.mesh_n = ti.field(ti.f32, shape=(self.mx, self.my, 3))
-        self.par = ti.field(ti.f64, shape=(N_PAR,))
         self.lut = ti.field(ti.f32, shape=(cm.N_LUT, 3))
         self.lut.from_numpy((cm.diverging(cm.N_LUT) / 255.0).astype(np.float32))
         self.max_out = ti.field(ti.f64, shape=(1,))
@@ -135,8 +135,8 @@ class Renderer:
         self._pal_index: dict = {}
         self.pal = ti.field(ti.f32, shape=(64, 3))
         self._pal_np = np.zeros((64, 3), dtype=np.float32)
-        self.discs = self.segs = self.rpos = None
-        self._caps = {"discs": 0, "segs": 0, "rpos": 0}
+        self.discs = self.rings = self.segs = self.rpos = None
+        self._caps = {name: 0 for name in self.COLUMNS}
         self._src = {}
 
     # --- inputs ---------------------------------------------------------------------
@@ -178,54 +178,47 @@ class Renderer:
             self._pal_dirty = True
         return k
 
-    def reserve(self, discs: int = 0, segs: int = 0) -> None:
+    def reserve(self, discs: int = 0, rings: int = 0, segs: int = 0) -> None:
         """Room for this many overlay items, so that a run's growing trails never reallocate
         (a new field means compiling the kernel that draws it again)."""
-        for name, n, width in (("discs", discs, 8), ("segs", segs, 8)):
+        for name, n in (("discs", discs), ("rings", rings), ("segs", segs)):
             if n > self._caps[name]:
-                self._alloc(name, n, width)
+                self._alloc(name, n)
 
-    def _alloc(self, name: str, n: int, width: int) -> None:
+    def _alloc(self, name: str, n: int) -> None:
         cap = max(16, 1 << max(0, n - 1).bit_length())
-        setattr(self, name, ti.field(ti.f32, shape=(cap, width)))
+        setattr(self, name, ti.field(ti.f32, shape=(cap, self.COLUMNS[name])))
         self._caps[name] = cap
 
-    def _items(self, name: str, rows: np.ndarray, width: int):
+    def _items(self, name: str, rows: np.ndarray):
         """Upload overlay items into a field of at least len(rows) rows (capacity grows by doubling)."""
         n = len(rows)
         if n > self._caps[name] or getattr(self, name) is None:
-            self._alloc(name, n, width)
+            self._alloc(name, n)
         if n:
-            buf = np.zeros((self._caps[name], width), dtype=np.float32)
+            buf = np.zeros((self._caps[name], self.COLUMNS[name]), dtype=np.float32)
             buf[:n] = rows
             getattr(self, name).from_numpy(buf)
         return getattr(self, name), n
 
-    def _set_par(self, lay: Layout, norm: cm.Norm) -> None:
+    def _set_params(self, lay: Layout, norm: cm.Norm) -> None:
+        """self.params, what every kernel of a frame takes, for this layout and colour range."""
         mx0, my0, s = lay.map_rect
         r, u, f = lay.camera()
         s3, ox, oy, dmin, dmax = lay.view3d
-        wx, wy = lay.back_walls()
-        light = lay.light()
-        cb = lay.colourbar
-        par = np.zeros(N_PAR)
-        par[[P_MX0, P_MY0, P_MS, P_LX, P_LY]] = mx0, my0, s, lay.Lx, lay.Ly
-        par[[P_VMAX, P_LINC, P_LOGK]] = norm.vmax, max(norm.linthresh, 0.0), norm.log_scale
-        par[P_RX:P_RZ + 1], par[P_UX:P_UZ + 1], par[P_FX:P_FZ + 1] = r, u, f
-        par[[P_S3, P_O3X, P_O3Y, P_CX, P_CY, P_ZH, P_DMIN, P_DMAX]] = (s3, ox, oy, lay.Lx / 2, lay.Ly / 2,
-                                                                       lay.z_half, dmin, dmax)
-        par[P_LX3:P_LZ3 + 1] = light
+        cbx0, cbx1, cby0, cby1 = lay.colourbar
+        zt = [lay.z_half * float(norm(v)) for v in z_ticks(norm)][:N_Z_LEVELS]
         # mesh lines where a cell spans at least 5 pixels on screen
-        par[P_MESHLINES] = float(s3 * min(lay.Lx / (self.mx - 1), lay.Ly / (self.my - 1)) >= 5.0
-                                 and self.mesh_lines)
-        par[[P_WALLX, P_WALLY, P_GRID]] = wx, wy, grid_step(max(lay.Lx, lay.Ly))
-        par[[P_CBX0, P_CBX1, P_CBY0, P_CBY1]] = cb
-        par[P_VOR_HW] = 0.6 * lay.ui
-        par[[P_AMB, P_DIF]] = self.ambient, self.diffuse
-        zt = [lay.z_half * float(norm(v)) for v in z_ticks(norm)][:N_ZT]
-        par[P_NZT] = len(zt)
-        par[P_ZT:P_ZT + len(zt)] = zt
-        self.par.from_numpy(par)
+        lines = s3 * min(lay.Lx / (self.mx - 1), lay.Ly / (self.my - 1)) >= 5.0 and self.mesh_lines
+        self.params = FrameParams(
+            map_x0=mx0, map_y0=my0, map_scale=s, lx=lay.Lx, ly=lay.Ly, voronoi_half_width=0.6 * lay.ui,
+            colourbar_x0=cbx0, colourbar_x1=cbx1, colourbar_y0=cby0, colourbar_y1=cby1,
+            logarithmic=int(norm.linthresh > 0), vmax=norm.vmax, linthresh=norm.linthresh, log_scale=norm.log_scale,
+            right=r, up=u, forward=f, scale=s3, origin_x=ox, origin_y=oy, centre_x=lay.Lx / 2, centre_y=lay.Ly / 2,
+            z_half=lay.z_half, depth_min=dmin, depth_max=dmax, back_walls=lay.back_walls(),
+            grid_step=grid_step(max(lay.Lx, lay.Ly)),
+            z_levels=zt + [0.0] * (N_Z_LEVELS - len(zt)), n_z_levels=len(zt),
+            light=lay.light(), ambient=self.ambient, diffuse=self.diffuse, mesh_lines=int(lines))
 
     # drawing options (tests switch them off to see bare colours)
     mesh_lines = True
@@ -237,39 +230,40 @@ class Renderer:
 
     def draw_image(self, scene: Scene, frame: Frame, text: bool = True):
         """The frame as a Pillow RGB image (what the GIF writer quantises)."""
-        from PIL import Image
-
         lay = Layout(self.W, self.H, scene.Lx, scene.Ly)
-        self._set_par(lay, scene.norm)
+        self._set_params(lay, scene.norm)
         self._set_labels(lay, scene, text)
         W, H = self.W, self.H
         x0, x1, _, _ = lay.left
-        normalise_view(self.view, self.view_s, self.nvx, self.nvy, self.par)
-        mesh_nodes(self.view_s, self.nvx, self.nvy, self.mesh_h, self.mesh_s, self.mx, self.my, self.par)
-        mesh_normals(self.mesh_h, self.mesh_n, self.mx, self.my, self.par)
+        normalise_view(self.view, self.view_s, self.nvx, self.nvy, self.params)
+        mesh_nodes(self.view_s, self.nvx, self.nvy, self.mesh_h, self.mesh_s, self.mx, self.my, self.params)
+        mesh_normals(self.mesh_h, self.mesh_n, self.mx, self.my, self.params)
         for stage in ((KEY64,) if self.key64 else (DEPTH, TRIANGLE)):
-            raster_mesh(self.mesh_s, self.mx, self.my, self.zkey, self.ztri, self.par, x0, x1, 0, H, stage)
-        shade_view3d(self.zkey, self.ztri, self.mesh_s, self.mesh_h, self.mesh_n, self.mx, self.my, self.lut, self.par,
-                     self.backdrop, self.img, x0, x1, 0, H)
+            raster_mesh(self.mesh_s, self.mx, self.my, self.zkey, self.ztri, self.params, x0, x1, 0, H, stage)
+        shade_view3d(self.zkey, self.ztri, self.mesh_s, self.mesh_h, self.mesh_n, self.mx, self.my, self.lut,
+                     self.params, self.backdrop, self.img, x0, x1, 0, H)
         pos = np.asarray(frame.pos, dtype=np.float64).reshape(-1, 2)
-        rpos, n_r = self._items("rpos", pos, 2)
+        rpos, n_r = self._items("rpos", pos)
         rx0, rx1, _, _ = lay.right
         shade_map(self.view_s, self.nvx, self.nvy, rpos, n_r, self.lut,
                   [v / 255.0 for v in cm.INK["voronoi"]], [v / 255.0 for v in cm.INK["frame"]],
-                  self.par, self.img, rx0, rx1, 0, H)
-        discs, segs = self._overlays(lay, scene, frame, pos)
+                  self.params, self.img, rx0, rx1, 0, H)
+        discs, rings, segs = self._overlays(lay, scene, frame, pos)
         if self._pal_dirty:
             if self.pal.shape[0] != self._pal_np.shape[0]:
                 self.pal = ti.field(ti.f32, shape=self._pal_np.shape)
             self.pal.from_numpy(self._pal_np)
             self._pal_dirty = False
-        df, nd = self._items("discs", discs, 8)
-        sf, ns = self._items("segs", segs, 8)
+        df, nd = self._items("discs", discs)
+        rf, nr = self._items("rings", rings)
+        sf, ns = self._items("segs", segs)
         _, _, ry0, ry1 = lay.right
         if ns:
-            ink_segments(sf, ns, self.ink, self.par, rx0, rx1, ry0, ry1)
+            ink_segments(sf, ns, self.ink, self.params, rx0, rx1, ry0, ry1)
         if nd:
-            ink_discs(df, nd, self.ink, self.par, rx0, rx1, ry0, ry1)
+            ink_discs(df, nd, self.ink, self.params, rx0, rx1, ry0, ry1)
+        if nr:
+            ink_rings(rf, nr, self.ink, self.params, rx0, rx1, ry0, ry1)
         composite(self.img, self.ink, self.pal, self.labels, W, H)
         img = np.empty((H, W), dtype=np.uint32)
         rows_to_numpy(self.img, img)
@@ -284,7 +278,7 @@ class Renderer:
         key = (lay, scene.norm, scene.title, text)
         if key == self._labels_key:
             return
-        draw_backdrop(self.par, self.backdrop, lay.left[0], lay.left[1], 0, self.H)
+        draw_backdrop(self.params, self.backdrop, lay.left[0], lay.left[1], 0, self.H)
         if text:
             rgba = tx.label_layer(lay, scene, z_ticks(scene.norm), grid_step(max(scene.Lx, scene.Ly)))
         else:
@@ -295,17 +289,17 @@ class Renderer:
     _pal_dirty = True
 
     def _overlays(self, lay: Layout, scene: Scene, frame: Frame, pos: np.ndarray):
-        """Rows of ink_discs and ink_segments for one frame (world coordinates, pixel sizes)."""
+        """Rows of ink_discs, ink_rings and ink_segments for one frame (world coordinates, pixel sizes)."""
         ui = lay.ui
         s = lay.map_rect[2]
-        discs, segs = [], []
+        discs, rings, segs = [], [], []
         for x0, y0, x1, y1, kind in scene.boundary_lines:  # a coloured edge over the nodes a segment holds
             segs.append(np.array([[x0, y0, x1, y1, 4.5 * ui, self._colour(cm.INK[kind]), L_EDGE, 0]]))
         q = scene.sensors if frame.sensors is None else frame.sensors
         # sensors only where they stay apart on screen
         if len(q) and s * math.sqrt(scene.Lx * scene.Ly / len(q)) >= 4.0:
             c = self._colour(cm.INK["sensor"])
-            discs.append(np.column_stack([q, np.full((len(q), 6), (1.25 * ui, 0.0, c, c, L_SENSOR, 0))]))
+            discs.append(np.column_stack([q, np.full((len(q), 5), (1.25 * ui, 0.0, c, c, L_SENSOR))]))
         for path in scene.obstacle_paths:
             if len(path) > 1:
                 c = self._colour(cm.INK["path"])
@@ -327,8 +321,8 @@ class Renderer:
         ring = self._colour(cm.INK["influence"])
         for k, o in enumerate(np.asarray(frame.obstacles).reshape(-1, 2)):
             rad = scene.obstacle_radius[k] if k < len(scene.obstacle_radius) else 0.0
-            discs.append(np.array([[o[0], o[1], max(rad * s, 4.5 * ui), 0.0, black, black, L_OBSTACLE, 0]]))
-            discs.append(np.array([[o[0], o[1], (rad + scene.influence) * s, 1.3 * ui, -1, ring, L_RING, 12]]))
+            discs.append(np.array([[o[0], o[1], max(rad * s, 4.5 * ui), 0.0, black, black, L_OBSTACLE]]))
+            rings.append(np.array([[o[0], o[1], (rad + scene.influence) * s, 1.3 * ui, ring, L_RING, 12]]))
         src = self._colour(cm.INK["source"])
         arm = 6.0 * ui / s
         for p in np.asarray(frame.sources).reshape(-1, 2):
@@ -337,23 +331,14 @@ class Renderer:
         dark = self._colour(cm.INK["black"])
         for r, p in enumerate(pos):
             c = self._colour(cm.robot_colour(r))
-            discs.append(np.array([[p[0], p[1], robot_radius_px(lay, len(pos)), 1.4 * ui, c, dark, L_ROBOT, 0]]))
-        d = np.vstack(discs) if discs else np.zeros((0, 8))
-        g = np.vstack(segs) if segs else np.zeros((0, 8))
-        return d, g
-
-
-def robot_radius_px(lay: Layout, n_robots: int) -> float:
-    """Big enough for a number inside while there are few robots; smaller for swarms."""
-    base = 8.5 * lay.ui
-    return base if n_robots <= 16 else max(2.5 * lay.ui, base * math.sqrt(16 / n_robots))
+            discs.append(np.array([[p[0], p[1], robot_radius_px(lay, len(pos)), 1.4 * ui, c, dark, L_ROBOT]]))
+        return tuple(np.vstack(rows) if rows else np.zeros((0, self.COLUMNS[name]))
+                     for name, rows in (("discs", discs), ("rings", rings), ("segs", segs)))
 
 
 def get_renderer(width: int, height: int, nvx: int, nvy: int) -> Renderer:
     """One Renderer (and one compilation of its kernels) per frame and view size,
     for this Taichi runtime (runtime.cache: a re-initialised Taichi frees every field)."""
-    from ..runtime import cache
-
     renderers = cache("renderers")
     key = (width, height, nvx, nvy)
     if key not in renderers:

@@ -15,7 +15,7 @@ import pytest
 from taichi_mas import binning, config, engine
 from taichi_mas.simulation import Simulation
 
-CONFIG = Path(__file__).resolve().parents[1] / "configs" / "paper_icma05.toml"
+SKEWED = Path(__file__).with_name("data") / "skewed.toml"
 
 # one shape for the exact-cell cases: 2 members, 900 sensors, 60 robots
 N_SENSORS, N_ROBOTS = 900, 60
@@ -222,16 +222,22 @@ def test_gabriel_cells_equal_plain_kernel(radius):
 
 @pytest.mark.parametrize("model", ["exact", "gabriel"])
 def test_parallel_engine_matches_fused(model):
-    # the paper scenario: the parallel driver (update_cells) against the
-    # fused one (cells.* serially); the sums' order differs, so the series
-    # agree to round-off grown over the run, the labels exactly
-    sc = config.load(CONFIG, ["time.T=1.0", f"voronoi.model={model}", "voronoi.comm_radius=0.5"])
+    # the parallel driver (update_cells, tiled) against the fused one (cells.*
+    # serially) on tests/data/skewed.toml: nx != ny and Lx != Ly, robots whose
+    # centroids have c_x != c_y, Robin and Dirichlet walls, so a swapped axis
+    # in either driver's cells or stencil moves its results (on the paper's
+    # square it could pass). The sums' order differs, so the series agree to
+    # round-off grown over the run, the labels exactly. 1e-12 absolute:
+    # docs/model.md §12's promise between drivers (in domain units, and of
+    # the sensor sum's peak, 0.92 here); measured 1.6e-15
+    sc = config.load(SKEWED, [f"voronoi.model={model}", "voronoi.comm_radius=0.5"])
+    assert sc.grid.nx != sc.grid.ny and sc.grid.Lx != sc.grid.Ly
     fused = Simulation(sc, engine_name="fused").run()
     s_f, lab_f, c_f = fused.series(), fused.labels(), fused.robots()["centroid"]
     par = Simulation(sc, engine_name="parallel").run()
     np.testing.assert_array_equal(par.labels(), lab_f)
     np.testing.assert_allclose(par.robots()["centroid"], c_f, rtol=0, atol=1e-12)
-    np.testing.assert_allclose(par.series(), s_f, rtol=1e-9, atol=1e-12)
+    np.testing.assert_allclose(par.series(), s_f, rtol=0, atol=1e-12)
 
 
 def test_only_due_members_update(exact_sim):

@@ -13,13 +13,17 @@ eps: the roundings mostly cancel), so the bound has a margin of about
 10^3. The tests run T = 1 s (500 substeps) to keep the suite short.
 """
 
+from pathlib import Path
+
 import numpy as np
 import pytest
 
 from taichi_mas import config, engine, metrics, stencil
+from taichi_mas.reference.field import dirichlet_nodes, side_conditions, trapezoid_weights
 from taichi_mas.simulation import Simulation
 
 PAPER = "configs/paper_icma05.toml"
+SKEWED = Path(__file__).with_name("data") / "skewed.toml"
 EPS = {"f64": 2.0 ** -52, "f32": 2.0 ** -23}
 T = ["time.T=1.0", "render.enabled=false"]
 CASES = {
@@ -87,6 +91,88 @@ def test_dropping_a_boundary_term_breaks_the_books():
         rows[:, engine.C_BOUNDARY_OUT] = 0.0
         with pytest.raises(AssertionError):
             check(rows, sc, "f64")
+
+
+def boundary_inflow(sc, rho):
+    """(inflow, sum of |terms|, number of terms): the mass one substep brings
+    into the field through the boundary, from rho before it, written out here
+    from docs/model.md §1 and §3 (not from the package's robin_ghost or
+    node_inflow, which the books above are made of and would share a bug of).
+
+    Robin, §3: d rho/dn = C1 + C2 rho_b, n outward, by the centred difference
+    (rho_ghost - rho_inner) / (2h) at the boundary node b, so
+        rho_ghost = rho_inner + 2h (C1 + C2 rho_b),
+    h = hx on the x sides, hy on the y sides. The stencil's term in that
+    direction at b is then k dt_s (rho_inner - 2 rho_b + rho_ghost) / h^2
+    = k dt_s [2 (rho_inner - rho_b) / h^2 + 2h (C1 + C2 rho_b) / h^2]. In the
+    trapezoid mass (§1: b has half the weight of the inner node in that
+    direction) the first part cancels the inner node's exchange with b;
+    what is left is w_b hx hy k dt_s 2h (C1 + C2 rho_b) / h^2, per direction
+    in which b lies on a Robin side (both at a corner of two Robin sides).
+    Dirichlet, §3: the node never changes, so a free neighbour's exchange
+    with it, w hx hy k dt_s (C - rho) / h^2, has no partner. Inside, every
+    exchange cancels pairwise."""
+    nx, ny = rho.shape
+    hx, hy = sc.hx, sc.hy
+    kd = sc.diffusion.k * sc.time.dt / sc.substeps
+    area = trapezoid_weights(nx, ny) * hx * hy
+    fixed, value = dirichlet_nodes(sc)  # the NumPy twin's tables, written from §3 too
+    terms = []
+    for side, at, h in (("x0", np.s_[0, :], hx), ("x1", np.s_[-1, :], hx), ("y0", np.s_[:, 0], hy),
+                        ("y1", np.s_[:, -1], hy)):
+        c = side_conditions(sc, side)
+        ghost_minus_inner = 2 * h * (c["C1"] + c["C2"] * rho[at])
+        terms.append((area[at] * kd * ghost_minus_inner / h ** 2)[~fixed[at]])
+    for node, nb, h in ((np.s_[1:, :], np.s_[:-1, :], hx), (np.s_[:-1, :], np.s_[1:, :], hx),
+                        (np.s_[:, 1:], np.s_[:, :-1], hy), (np.s_[:, :-1], np.s_[:, 1:], hy)):
+        terms.append((area[node] * kd * (value[nb] - rho[node]) / h ** 2)[~fixed[node] & fixed[nb]])
+    t = np.concatenate(terms)
+    return float(t.sum()), float(np.abs(t).sum()), len(t)
+
+
+def touches_a_dirichlet_node(sc, x, y):
+    """Whether a point's bilinear splat (§4) has a share on a Dirichlet node (which drops it)."""
+    fixed, _ = dirichlet_nodes(sc)
+    i0 = min(max(int(np.floor(x / sc.hx)), 0), sc.grid.nx - 2)
+    j0 = min(max(int(np.floor(y / sc.hy)), 0), sc.grid.ny - 2)
+    return bool(fixed[i0:i0 + 2, j0:j0 + 2].any())
+
+
+# the other drivers' books are tied to the fused driver's by test_the_ledger_closes_f64 and
+# tests/test_reference.py (each driver's mass against the NumPy reference); each costs a compile
+# of its own (one substep a step is a shape of its own), so they run with the slow tests
+@pytest.mark.parametrize("driver", ["fused", pytest.param("parallel", marks=pytest.mark.slow),
+                                    pytest.param("gpu", marks=pytest.mark.slow)])
+def test_the_boundary_term_is_the_ghost_nodes_surplus(driver):
+    # tests/data/skewed.toml: Robin sides with C1, C2 != 0 on a 37 x 23 grid
+    # with hx != hy, Dirichlet segments, one reaching a corner. One substep a
+    # step, so the field before each substep is the field of a row. Step n's
+    # boundary_out must be minus boundary_inflow of the field at t_n: a ghost
+    # factor off in the package (robin_ghost, shared by the stencil and the
+    # books) closes the books of check() but not this.
+    # Bound: both sides add the same n products, each a few roundings (8 eps)
+    # off, in other orders (n eps of the sum of |terms|); the cumulative
+    # column and its difference add 2 eps of its size:
+    # |d| <= (n + 8) eps sum|terms| + 2 eps max|boundary_out|.
+    sc = config.load(SKEWED, ["time.substeps=1"])
+    sim = Simulation(sc, driver)
+    expected = []
+    for n in range(sc.n_steps):
+        expected.append(boundary_inflow(sc, sim.field(0)))
+        sim.advance(1, observe_last=n == sc.n_steps - 1)
+    rows = sim.series(0)
+    check(rows, sc, "f64")  # and the books close: the mass moved by what they say
+    # no source or actuator share falls on a Dirichlet node (those shares are booked as leaving, §13,
+    # and boundary_inflow does not count them)
+    assert not any(touches_a_dirichlet_node(sc, *s.position) for s in sc.sources) and not sc.sources[0].waypoints
+    for r in range(sc.n_robots):
+        xy = rows[:, [engine.N_BASE + engine.N_PER_ROBOT * r + k for k in (engine.R_X, engine.R_Y)]]
+        assert not any(touches_a_dirichlet_node(sc, x, y) for x, y in xy)
+    got = -np.diff(rows[:, engine.C_BOUNDARY_OUT])
+    want, size, n_terms = np.array(expected).T
+    bound = (n_terms + 8) * EPS["f64"] * size + 2 * EPS["f64"] * np.max(np.abs(rows[:, engine.C_BOUNDARY_OUT]))
+    assert np.all(np.abs(got - want) <= bound), np.max(np.abs(got - want) / bound)
+    assert np.min(np.abs(want)) > 1e3 * np.max(bound)  # every step's boundary term is far above the bound
 
 
 def test_a_source_on_a_dirichlet_side_counts_what_the_side_drops():

@@ -9,7 +9,9 @@ Gabriel cells and sensor noise, a 256^2 grid (the parallel driver's size on
 the CPU), the paper in f32, 300^2 sensors (more than one thread could sort
 on lavapipe), 230 robots with Gabriel cells (just under the GPU driver's
 bound for lavapipe's per-thread iterations, the actuators' shares sorted by
-node), a batch of four members, and one rendered frame.
+node), a batch of four members, tests/data/skewed.toml (Robin and Dirichlet
+walls on a 37 x 23 grid, also compared with the NumPy reference), and one
+rendered frame.
 On Vulkan every case runs the GPU driver; on the CPU the fused or parallel
 driver, so the comparison crosses backend and driver.
 
@@ -87,14 +89,14 @@ def _paths(n_robots):
 
 
 def test_the_lane_ran_the_gpu_driver_on_the_device(lane):
-    for name in ("paper_exact", "paper_gabriel_noise", "grid_256", "paper_f32"):
+    for name in ("paper_exact", "paper_gabriel_noise", "grid_256", "paper_f32", "skewed"):
         assert str(lane["device"][f"{name}/engine"]) == "gpu"
         assert str(lane["cpu"][f"{name}/engine"]) in ("fused", "parallel")
     assert str(lane["cpu"]["grid_256/engine"]) == "parallel"
 
 
 @pytest.mark.parametrize("name", ["paper_exact", "paper_gabriel_noise", "grid_256", "batch0", "batch1", "batch2",
-                                  "batch3", "paper_f32", "sensors_300", "bound_gabriel", "moving_sensors"])
+                                  "batch3", "paper_f32", "sensors_300", "bound_gabriel", "moving_sensors", "skewed"])
 def test_vulkan_agrees_with_the_cpu(lane, name):
     a, b = lane["cpu"][f"{name}/series"], lane["device"][f"{name}/series"]
     fa, fb = lane["cpu"][f"{name}/field"], lane["device"][f"{name}/field"]
@@ -105,6 +107,20 @@ def test_vulkan_agrees_with_the_cpu(lane, name):
     n_robots = (a.shape[1] - engine.N_BASE) // engine.N_PER_ROBOT
     assert np.max(np.abs(a[:, _paths(n_robots)] - b[:, _paths(n_robots)])) <= tol
     assert np.max(np.abs(fa - fb)) <= tol * np.max(np.abs(fa))
+
+
+def test_the_gpu_driver_on_the_device_matches_the_numpy_reference(lane):
+    # the skewed scenario as tests/test_reference.py runs it on the CPU, within the same bounds
+    # (the portable exp of the initial Gaussian and the source, 1 ulp from NumPy's, adds a few eps
+    # of F to the field and of the source's mass: far inside them)
+    from test_reference import SKEWED, assert_matches_reference, run_reference
+
+    from taichi_mas import config
+
+    sc = config.load(SKEWED, ["render.enabled=false"])
+    ref, scale = run_reference(sc)
+    assert str(lane["device"]["skewed/engine"]) == "gpu"
+    assert_matches_reference(sc, lane["device"]["skewed/series"], lane["device"]["skewed/field"], ref, scale)
 
 
 @pytest.mark.parametrize("name", ["exp", "log", "cos"])

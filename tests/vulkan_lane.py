@@ -18,6 +18,7 @@ from taichi_mas import config, runtime
 from taichi_mas.simulation import Simulation
 
 PAPER = "configs/paper_icma05.toml"
+SKEWED = str(Path(__file__).with_name("data") / "skewed.toml")
 CASES = {
     "paper_exact": ("f64", []),
     "paper_gabriel_noise": ("f64", ["voronoi.model=gabriel", "sensors.noise_std=0.01", "sensors.noise_seed=2"]),
@@ -36,16 +37,19 @@ CASES = {
     "moving_sensors": ("f64", ["time.T=1.0", "sensors.nx=8", "sensors.ny=8",
                                "sensors.groups=[{nx=1, ny=15, x_range=[0.05, 0.05], y_range=[0.05, 0.75], "
                                "waypoints=[[0.9, 0.05], [0.9, 0.2]], speed=1.2}]"]),
+    # a 37 x 23 grid, Robin walls with C1, C2 != 0, Dirichlet segments, an overdosed start
+    # (tests/data/skewed.toml): also compared with the NumPy reference (tests/test_reference.py)
+    "skewed": ("f64", [], SKEWED),
 }
 BATCH = [[], ["control.K_c=0.2", "boundary.x1.segments=[{range = [0.2, 0.5], type = 'dirichlet', C = 0.0}]"], ["sensors.noise_std=0.005", "sensors.noise_seed=4"], ["control.mode=uniform"]]
 
 
 def main(arch: str, out: str) -> int:
     res = {}
-    for name, (precision, sets) in CASES.items():
+    for name, (precision, sets, *path) in CASES.items():
         runtime.init(arch, precision)
         t0 = time.perf_counter()
-        sim = Simulation(config.load(PAPER, sets + ["render.enabled=false"])).run()
+        sim = Simulation(config.load(path[0] if path else PAPER, sets + ["render.enabled=false"])).run()
         res[f"{name}/series"] = sim.series(0)
         res[f"{name}/field"] = sim.field(0)
         res[f"{name}/engine"] = np.array(sim.engine)

@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import argparse
 import logging
 import os
 import sys
@@ -13,8 +12,8 @@ from . import checkpoint as ckpt, config as cfg, runtime
 from .bench import main as bench_main
 from .budget import combine, estimate
 from .checkpoint import Interrupted
-from .configs import path as config_path
 from .errors import CheckpointError, SimulationError
+from .parser import PAPER_CONFIG, build_parser
 from .paper import calibrate, check_paper_config, reproduce, variants
 from .render.compare import compare, load_runs
 from .render.figures import plot_dir, scenario_from_summary
@@ -24,11 +23,6 @@ from .sweep import load_spec, main as sweep_main, make_batches
 from .trackers import Diverged
 
 
-def _paper_config() -> Path:
-    return config_path("paper_icma05.toml")
-
-
-PAPER_CONFIG = _paper_config()
 
 
 class OutputError(ValueError):
@@ -60,80 +54,6 @@ def prepare_out(path: str | Path, flag: str = "--out", is_file: bool = False) ->
     except OSError as e:
         raise OutputError(f"{flag} {path}: cannot write there ({e.strerror}); choose a writable folder") from None
     return path
-
-
-def _common(p: argparse.ArgumentParser, arch=True):
-    p.add_argument("--set", dest="overrides", action="append", default=[], metavar="KEY=VALUE",
-                   help="override a config value, e.g. --set grid.nx=61 (repeatable)")
-    if arch:
-        p.add_argument("--arch", choices=("cpu", "gpu", "cuda", "vulkan"), default=None,
-                       help="Taichi backend (default: $TI_ARCH, else cpu); gpu falls back to cpu with a warning")
-        p.add_argument("--precision", choices=("f32", "f64"), default="f64",
-                       help="floating point type of the field (default f64); reductions are f64 always")
-    p.add_argument("--quiet", action="store_true", help="no progress bar, no summary")
-
-
-def _fast_math(p: argparse.ArgumentParser):
-    p.add_argument("--fast-math", action="store_true",
-                   help="let LLVM contract and reassociate floating point (faster; the last bits then depend on "
-                        "the CPU, see docs/usage.md: Reproducibility)")
-
-
-def build_parser() -> argparse.ArgumentParser:
-    ap = argparse.ArgumentParser(prog="taichi-mas", description=__doc__.strip() if __doc__ else None)
-    sub = ap.add_subparsers(dest="cmd", required=True)
-
-    p = sub.add_parser("run", help="run a scenario config; writes series.csv, summary.json, snapshots, animation")
-    p.add_argument("config", nargs="?", help="the scenario (TOML); with --resume, optional: it must be the checkpoint's")
-    p.add_argument("--resume", metavar="DIR", default=None,
-                   help="go on with the interrupted run whose --out was DIR, from DIR/checkpoint.pkl")
-    p.add_argument("--out", default=None, help="output folder (default: out/<config file name without .toml>)")
-    p.add_argument("--no-render", action="store_true", help="skip the animation")
-    _common(p)
-    _fast_math(p)
-
-    p = sub.add_parser("check", help="validate a config without running it; print its memory and work budget")
-    p.add_argument("config", help="the scenario (TOML); a sweep spec's members are all validated")
-    p.add_argument("--set", dest="overrides", action="append", default=[], metavar="KEY=VALUE",
-                   help="override a config value, as for run (repeatable)")
-    p.add_argument("--precision", choices=("f32", "f64"), default="f64", help="of the run to budget (default f64)")
-
-    p = sub.add_parser("paper", help="reproduce the paper: four runs (cvt, uniform, uncontrolled, cvt without the obstacle), figures, report.md")
-    p.add_argument("--config", default=None, help="the paper config (default: the shipped configs/paper_icma05.toml)")
-    p.add_argument("--out", default="renders/paper_icma05", help="output folder for report.md, the runs and figures")
-    p.add_argument("--no-render", action="store_true", help="skip the animation and figures")
-    p.add_argument("--calibrate", action="store_true",
-                   help="only find K_c by bisection so that final/peak of the sum of readings is 34 %% (docs/model.md §7)")
-    _common(p)
-    _fast_math(p)
-
-    p = sub.add_parser("plot", help="redraw the figures of a run (or of `paper`) folder without rerunning")
-    p.add_argument("dir", help="a folder written by taichi-mas run --out or taichi-mas paper --out")
-
-    p = sub.add_parser("compare", help="runs side by side: sensor-sum and safe-share figures, a table of their numbers")
-    p.add_argument("dirs", nargs="+", metavar="RUN_DIR", help="run folders (taichi-mas run --out), the first drawn red")
-    p.add_argument("--out", required=True, help="folder for sensor_sum.png, safe.png, compare.md, compare.json")
-
-    p = sub.add_parser("bench", help="performance matrix against NumPy/SciPy baselines (JSON + table)")
-    p.add_argument("--quick", action="store_true", help="small matrix, under a minute")
-    p.add_argument("--out", default=None,
-                   help="JSON file (default benchmarks/results.json; with --quick benchmarks/quick.json)")
-    p.add_argument("--arch", choices=("cpu", "gpu", "cuda", "vulkan"), default=None,
-                   help="the matrix's backend (default cpu; a GPU arch leaves out the CPU drivers' rows); the backend "
-                        "rows run on the CPU and on it (default: on every backend found here)")
-
-    p = sub.add_parser("sweep", help="run a sweep spec (base config + [sweep] table) in batches")
-    p.add_argument("spec", help="a scenario config with a [sweep] table")
-    p.add_argument("--out", required=True, help="output folder for sweep.csv, sweep.json, sweep.png")
-    p.add_argument("--engine", choices=("local", "ray"), default="local",
-                   help="local: the batches one after another in this process; ray: as Ray tasks")
-    p.add_argument("--address", default=None, help="Ray cluster address (default: start a local instance)")
-    p.add_argument("--workers", type=int, default=2, help="with --engine ray: CPUs of the local Ray instance")
-    p.add_argument("--resume", action="store_true", help="skip members already in DIR")
-    p.add_argument("--series", action="store_true", help="also write each member's series.csv")
-    p.add_argument("--batch", type=int, default=256, help="most members per batch")
-    _common(p)
-    return ap
 
 
 _CREATED: list[Path] = []  # folders prepare_out made; removed again if a refused run leaves them empty

@@ -22,6 +22,7 @@ from dataclasses import MISSING, fields, is_dataclass
 from pathlib import Path
 
 from . import config as cfg
+from .parser import build_parser
 
 USAGE_MD = Path(__file__).resolve().parent.parent / "docs" / "usage.md"
 COMMAND = "python -m taichi_mas.usage_doc"
@@ -143,8 +144,6 @@ def config_keys() -> str:
 # --- commands -----------------------------------------------------------------------------
 
 def _parser():
-    from .cli import build_parser
-
     return build_parser()
 
 

@@ -18,13 +18,14 @@ colour, so colours do not flicker between frames, and Pillow stores each frame
 as the pixels that changed (the rest transparent).
 """
 
+import sys
 import time
 from pathlib import Path
 
 import numpy as np
 
 from .. import engine, mobile
-from ..config import ConfigError
+from ..errors import CheckpointError, ConfigError
 from ..layouts import obstacle_positions, source_positions
 from ..trackers import Tracker
 from . import colormap as cm
@@ -214,8 +215,6 @@ class FrameRecorder(Tracker):
         """The frames so far and what the later ones need; an mp4 stream
         already being written cannot be saved (its encoder holds the frames)."""
         if self._writer is not None:
-            from ..checkpoint import CheckpointError
-
             raise CheckpointError(f"{self.path}: an mp4 whose frames outgrew the buffer is being written as it "
                                   "goes and cannot be checkpointed; use render.format = 'gif', a larger "
                                   "render.stride, or run.checkpoint_every = 0")
@@ -299,8 +298,6 @@ class FrameRecorder(Tracker):
         self.norm = cm.choose_norm(self.sc, self.max_abs)
         self.scene = raster.Scene.from_scenario(self.sc, self.norm)
         if self.fixed_early and not self.quiet:
-            import sys
-
             print(f"render: colour range fixed at +-{self.norm.vmax:g} from the first {len(self.pending)} frames "
                   f"(they outgrew {BUFFER_BYTES >> 20} MB); set render.vmax to choose it", file=sys.stderr)
         pending, self.pending, self.pending_bytes = self.pending, [], 0

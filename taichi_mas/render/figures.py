@@ -22,9 +22,10 @@ from pathlib import Path
 
 import numpy as np
 
-from .. import config as cfg
+from .. import config as cfg, runtime
+from ..layouts import group_points, obstacle_positions, sensor_positions, source_positions
 from ..metrics import read_series
-from . import colormap as cm
+from . import colormap as cm, raster
 
 PAPER_MODES = ("cvt", "uniform", "uncontrolled")
 FRAME_FIGURES = ((2, 1.0), (3, 1.3), (4, 1.8), (5, 3.9))  # paper Figs. 2-5
@@ -212,8 +213,6 @@ def fig_layout(run: RunFiles, path: Path) -> Path:
     sc = run.sc
     fig = _figure(5.6, 5.4)
     ax = fig.add_axes([0.12, 0.1, 0.84, 0.8])
-    from ..layouts import group_points, obstacle_positions, sensor_positions, source_positions
-
     q = sensor_positions(sc)
     if len(q):
         ax.plot(q[:, 0], q[:, 1], ".", ms=2.5, color="0.35", zorder=1, label=f"sensors ({len(q)})")
@@ -241,9 +240,6 @@ def fig_layout(run: RunFiles, path: Path) -> Path:
 
 def fig_frames(run: RunFiles, d: Path) -> list[Path | None]:
     """Figs. 2-5: the renderer's frame (3D field, robots) at t = 1.0, 1.3, 1.8, 3.9 s."""
-    from .. import runtime
-    from . import raster
-
     try:
         runtime.current()
     except RuntimeError:  # `taichi-mas plot` needs no simulation, only the renderer: start Taichi here
@@ -294,8 +290,6 @@ def fig_trajectories(run: RunFiles, path: Path) -> Path | None:
     fig = _figure(5.6, 5.4)
     ax = fig.add_axes([0.12, 0.1, 0.84, 0.8])
     _obstacle_paths(ax, sc)
-    from ..layouts import source_positions
-
     _sources(ax, source_positions(sc, 0.0))
     for i in range(1, sc.n_robots + 1):
         x, y = s[f"x_{i}"], s[f"y_{i}"]

@@ -26,11 +26,10 @@ from .layouts import sensor_count
 from .render.animation import BUFFER_BYTES
 from .render.raster import view_size
 from .runtime import _device_name
-from .state import State, sized_shape
+from .state import State, sized_shape, spec_bytes
 
 
 REAL_BYTES = {"f32": 4, "f64": 8}
-DTYPE_BYTES = {"f64": 8, "i32": 4}
 # resident besides the fields: Python, NumPy, Taichi with LLVM and the compiled
 # kernels, an allowance by driver. Peak RSS less the fields measured 2026-12-15
 # from 118 to 231 MiB by how the process starts (`python -c` or the console
@@ -161,16 +160,16 @@ def estimate(scenarios: Scenario | list[Scenario], precision: str = "f64", rende
     chunk = max(1, chunk_steps or drivers.default_chunk_steps(sc, B, name))
     rb = REAL_BYTES[precision]
     sh = sized_shape(scs, chunk, precision)
-    sizes = {"real": rb, **DTYPE_BYTES}
-    specs = State.specs(sh)
-    for name_, (_, shape) in specs.items():
-        if math.prod(shape) > MAX_INDEX:
-            raise BudgetError(f"{sc.source_file or sc.name}: the field {name_} would hold {math.prod(shape):,} "
-                              f"elements {shape}, more than the {MAX_INDEX:,} that Taichi's 32-bit indices reach; "
+    driver = drivers.DRIVERS[name]
+    specs = {**State.specs(sh), **driver.scratch_specs(sh)}  # what State.get allocates for this driver
+    for name_, sp in specs.items():
+        if math.prod(sp.shape) > MAX_INDEX:
+            raise BudgetError(f"{sc.source_file or sc.name}: the field {name_} would hold {math.prod(sp.shape):,} "
+                              f"elements {sp.shape}, more than the {MAX_INDEX:,} that Taichi's 32-bit indices reach; "
                               f"{FIXES_32.get(name_, FIXES_32['rho'])}")
-    parts = {"fields": sum(sizes[d] * math.prod(shape) for d, shape in specs.values())}
+    parts = {"fields": spec_bytes(specs, precision)}
     parts["process"] = PROCESS_BYTES[name]
-    driver_parts = drivers.DRIVERS[name].budget_parts(sc, sh)
+    driver_parts = driver.budget_parts(sc, sh)
     parts.update(driver_parts)
     n_cols = eng.n_columns(R)
     # every row is kept on the host (sim.rows), and member 0's are joined once more for its files
@@ -190,7 +189,7 @@ def estimate(scenarios: Scenario | list[Scenario], precision: str = "f64", rende
         # a save holds a copy of every field it reads and the pickled bytes of
         # them at once, and pickling grows its buffer as it goes (measured:
         # a peak of 2.5x the fields), besides the rows so far (copied, pickled)
-        state = parts["fields"] + sum(driver_parts[k] for k in drivers.DRIVERS[name].checkpoint_parts if k in driver_parts)
+        state = parts["fields"] + sum(driver_parts[k] for k in driver.checkpoint_parts if k in driver_parts)
         parts["checkpoint save"] = 3 * state + 2 * (sc.n_steps + 1) * n_cols * 8
     setup = S * 120  # positions, the bilinear stencil and their temporaries
     if sc.initial.type == "file":

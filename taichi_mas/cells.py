@@ -142,10 +142,25 @@ def clear_cells(st: ti.template(), b, r):
 
 
 @ti.func
+def density(reading):
+    """phi = max(reading, 0), in f64: what a sensor weighs in its cell's
+    centroid (docs/model.md §6); a negative (overdosed) reading weighs nothing."""
+    return ti.max(ti.cast(reading, ti.f64), 0.0)
+
+
+@ti.func
+def moments(phi, q):
+    """A sensor's share of its cell's moments at q: (phi, phi x, phi y); the
+    centroid is their sums' ratio (finish_centroid)."""
+    return phi, phi * q[0], phi * q[1]
+
+
+@ti.func
 def _accumulate(st: ti.template(), b, r, s, phi, q):
-    st.cell_acc[b, r, 0] += phi
-    st.cell_acc[b, r, 1] += phi * q[0]
-    st.cell_acc[b, r, 2] += phi * q[1]
+    m, mx, my = moments(phi, q)
+    st.cell_acc[b, r, 0] += m
+    st.cell_acc[b, r, 1] += mx
+    st.cell_acc[b, r, 2] += my
     st.cell_count[b, r] += 1
 
 
@@ -160,7 +175,7 @@ def label_exact(st: ti.template(), b, s):
 @ti.func
 def assign_exact(st: ti.template(), b, s):
     r = label_exact(st, b, s)
-    phi = ti.max(ti.cast(st.reading[b, s], ti.f64), 0.0)
+    phi = density(st.reading[b, s])
     _accumulate(st, b, r, s, phi, sensor_q(st, s))
 
 
@@ -275,7 +290,7 @@ def _gabriel_membership(st: ti.template(), b, s, accumulate: ti.template()):
     max_overlap too: the overflow stops the run, and its counts say how far
     over it was). 1 if s is in more than one cell."""
     q = sensor_q(st, s)
-    phi = ti.max(ti.cast(st.reading[b, s], ti.f64), 0.0)
+    phi = density(st.reading[b, s])
     n_m = 0
     for i in range(st.n_robots):
         if in_gabriel_cell(st, b, i, q):

@@ -38,12 +38,13 @@ import numpy as np
 
 from . import __version__
 from .errors import CheckpointError
-from .fields import plain_fields, rows_from_numpy, rows_to_numpy
+from .fields import rows_from_numpy, rows_to_numpy
 from .runtime import current, llvm_backend
+from .state import INFO, STATE
 from .trackers import Tracker
 
 
-FORMAT = 1  # the layout of the payload; a change refuses older checkpoints
+FORMAT = 2  # the layout of the payload; a change refuses older checkpoints
 NAME = "checkpoint.pkl"
 MAGIC = "taichi-mas checkpoint"
 
@@ -61,9 +62,11 @@ def config_digest(config: dict) -> str:
 # --- the fields ------------------------------------------------------------------------------
 
 def state_fields(sim) -> dict:
-    """Every field of sim that a later step reads: the State's, and the
+    """Every field of sim that a later step reads: the State's plain fields
+    but its scratch (state.SCRATCH, rewritten within each step), and the
     driver's own (its checkpoint_fields: binning's lists, the GPU driver's sorts)."""
-    return {**plain_fields(sim.st, "st."), **sim.driver.checkpoint_fields()}
+    kept = sim.st.fields_of(INFO, STATE)
+    return {**{f"st.{k}": kept[k] for k in sorted(kept)}, **sim.driver.checkpoint_fields()}
 
 
 def _read(f) -> np.ndarray:

@@ -81,6 +81,15 @@ def x_fixed(bc: ti.template(), b, i, j, nx):
 
 
 @ti.func
+def interior_node(c, xm, xp, ym, yp, cx, cy):
+    """One explicit Euler substep of the interior five-point stencil
+    (docs/model.md §2): c + cx (xm + xp - 2c) + cy (ym + yp - 2c), with
+    cx = k dt_s / hx^2, cy = k dt_s / hy^2. Scalars or vectors of nodes
+    (stencil.interior hands it W nodes at once)."""
+    return c + cx * (xm + xp - 2 * c) + cy * (ym + yp - 2 * c)
+
+
+@ti.func
 def edge_node(c, xm, xp, gx, ax, ym, yp, cx, cy):
     """One node with j inside: explicit Euler with the x ghost terms folded
     in (zero off the x sides), so the row loop has no branch."""
@@ -168,9 +177,7 @@ def diffuse_node(rho: ti.template(), par: ti.template(), bc: ti.template(), b, p
         out = x_side_node(par, bc, b, i, j, nx, c, rho[b, p, im, j], rho[b, p, ip, j], rho[b, p, i, j - 1],
                           rho[b, p, i, j + 1], cx, cy, real)
     else:
-        zero = ti.cast(0.0, real)
-        out = edge_node(c, rho[b, p, im, j], rho[b, p, ip, j], zero, zero, rho[b, p, i, j - 1], rho[b, p, i, j + 1],
-                        cx, cy)
+        out = interior_node(c, rho[b, p, im, j], rho[b, p, ip, j], rho[b, p, i, j - 1], rho[b, p, i, j + 1], cx, cy)
     rho[b, 1 - p, i, j] = out
 
 
@@ -199,8 +206,8 @@ def diffuse_row(rho: ti.template(), par: ti.template(), bc: ti.template(), b, p,
         for j in range(1, ny - 1):
             c = rho[b, p, i, j]
             mass += ti.cast(c, ti.f64)
-            rho[b, q, i, j] = edge_node(c, rho[b, p, im, j], rho[b, p, ip, j], zero, zero,
-                                        rho[b, p, i, j - 1], rho[b, p, i, j + 1], cx, cy)
+            rho[b, q, i, j] = interior_node(c, rho[b, p, im, j], rho[b, p, ip, j], rho[b, p, i, j - 1],
+                                            rho[b, p, i, j + 1], cx, cy)
     for e in ti.static(range(2)):  # the two y-ends of the row
         j = 0 if e == 0 else ny - 1
         jn = 1 if e == 0 else ny - 2

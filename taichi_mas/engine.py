@@ -82,6 +82,13 @@ def is_active(st: ti.template(), b, n):
 
 
 @ti.func
+def releasing(st: ti.template(), b, n):
+    """Whether member b's robots release at step n (docs/model.md §7): from
+    the reaction step on, and not in the uncontrolled mode."""
+    return is_active(st, b, n) and st.ipar[b].mode != I.Mode.UNCONTROLLED
+
+
+@ti.func
 def control_due(st: ti.template(), b, n):
     return is_active(st, b, n) and n % st.ipar[b].period_steps == 0
 
@@ -291,7 +298,7 @@ def robot_step(st: ti.template(), b, r, n):
         p = cells.robot_p(st, b, r)
         v = vec2(st.vel[b, r, 0], st.vel[b, r, 1])
         c = vec2(st.centroid[b, r, 0], st.centroid[b, r, 1])
-        f = -st.par[b].k_p * (p - c) - st.par[b].k_v * v
+        f = motion.pd_force(p, v, c, st.par[b].k_p, st.par[b].k_v)
         for o in range(st.n_obstacles):
             if st.ob_flag[b, o].used:
                 po, vo = motion.path_state(st.ob_wp, st.ob_nwp, st.ob[b, o].speed, b, o, t)
@@ -316,9 +323,9 @@ def read_parallel(st: ti.template(), n: ti.i32, p: ti.i32):
     for b, blk in ti.ndrange(st.B, st.n_blocks):
         s_sum, n_safe, n_below = cells.read_sensors(st, b, blk * st.block,
                                                     ti.min((blk + 1) * st.block, st.n_sensors), n, p)
-        st.block_acc[b, blk, 0] = s_sum
-        st.block_acc[b, blk, 1] = n_safe
-        st.block_acc[b, blk, 3] = n_below
+        st.block_sum[b, blk] = s_sum
+        st.block_safe[b, blk] = n_safe
+        st.block_below[b, blk] = n_below
 
 
 @ti.kernel
@@ -336,7 +343,13 @@ def cells_parallel(st: ti.template(), n: ti.i32):
                     n_over += cells.assign_gabriel(st, b, s)
                 else:
                     cells.assign_exact(st, b, s)
-            st.block_acc[b, blk, 2] = n_over
+            st.block_overlap[b, blk] = n_over
+    for b in range(st.B):
+        if control_due(st, b, n):  # the sensors in 2+ cells, added block by block
+            n_over = ti.f64(0.0)
+            for blk in range(st.n_blocks):
+                n_over += st.block_overlap[b, blk]
+            st.overlap[b] = n_over / ti.max(st.n_sensors, 1)
     for b, r in ti.ndrange(st.B, st.n_robots):
         if control_due(st, b, n):
             cells.finish_centroid(st, b, r)
@@ -349,27 +362,23 @@ def cells_parallel(st: ti.template(), n: ti.i32):
 def record_parallel(st: ti.template(), n: ti.i32, p: ti.i32, row: ti.i32):
     """Items 3-4: release rates and the row (the sums combined in order)."""
     for b, i in ti.ndrange(st.B, st.nx):
-        st.row_acc[b, i] = diffusion.row_mass(st.rho, b, p, i)
+        st.mass_row[b, i] = diffusion.row_mass(st.rho, b, p, i)
         st.flux_row[b, i] = 0.0  # the substeps of step n add theirs (close_step_parallel)
     for b in range(st.B):
-        release_on = is_active(st, b, n) and st.ipar[b].mode != I.Mode.UNCONTROLLED
+        release_on = releasing(st, b, n)
         if st.ipar[b].own_release == 0:  # else a controller wrote them (controllers.Hook)
             for r in range(st.n_robots):
                 cells.release_rate(st, b, r, release_on)
         s_sum = ti.f64(0.0)
         n_safe = ti.f64(0.0)
-        n_over = ti.f64(0.0)
         n_below = ti.f64(0.0)
         for blk in range(st.n_blocks):
-            s_sum += st.block_acc[b, blk, 0]
-            n_safe += st.block_acc[b, blk, 1]
-            n_over += st.block_acc[b, blk, 2]
-            n_below += st.block_acc[b, blk, 3]
-        if control_due(st, b, n):
-            st.overlap[b] = n_over / ti.max(st.n_sensors, 1)
+            s_sum += st.block_sum[b, blk]
+            n_safe += st.block_safe[b, blk]
+            n_below += st.block_below[b, blk]
         m = ti.f64(0.0)
         for i in range(st.nx):
-            m += st.row_acc[b, i]
+            m += st.mass_row[b, i]
         write_row(st, b, row, n, m * st.par[b].hx * st.par[b].hy, s_sum, n_safe, n_below)
         ledger_step(st, b, n)
 
@@ -448,8 +457,6 @@ def upload(st: ti.template(), par: ti.types.ndarray(), ipar: ti.types.ndarray(),
     for b in range(st.B):
         st.overlap[b] = 0.0
         st.overflow[b] = 0
-    for idx in ti.grouped(st.block_acc):
-        st.block_acc[idx] = 0.0
     for b, k in ti.ndrange(st.B, st.series.shape[1]):  # rows, not elements: Vulkan's dispatch cap
         for c in range(st.series.shape[2]):
             st.series[b, k, c] = 0.0

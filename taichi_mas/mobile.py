@@ -130,7 +130,7 @@ def move(st: ti.template(), n: ti.i32, dry: ti.i32):
                 q_new = vec2(st.sensor_home[s, 0], st.sensor_home[s, 1]) + (p - start)
             else:
                 goal = vec2(st.sensor_goal[s, 0], st.sensor_goal[s, 1])
-                f = -st.sensor_par[g, G_KP] * (q - goal) - st.sensor_par[g, G_KV] * v_new
+                f = motion.pd_force(q, v_new, goal, st.sensor_par[g, G_KP], st.sensor_par[g, G_KV])
                 f = motion.saturate(f, st.sensor_par[g, G_AMAX])
                 q_new, v_new = motion.integrate(q, v_new, f, dt, st.par[0].lx, st.par[0].ly)
             if dry == 0:

@@ -80,6 +80,13 @@ def repulsive_force(p, v, po, vo, radius, rho_0, eta, a_max):
 
 
 @ti.func
+def pd_force(p, v, goal, k_p, k_v):
+    """The damped double integrator's law (docs/model.md §8): a pull to the
+    goal and a drag, -k_p (p - goal) - k_v v, before avoidance and saturation."""
+    return -k_p * (p - goal) - k_v * v
+
+
+@ti.func
 def saturate(f, a_max):
     n = f.norm()
     out = f

@@ -79,10 +79,10 @@ class Simulation:
         # so are the fields of a shape already built in it
         bud = estimate(self.scenarios, current().precision, render=False, engine=name, chunk_steps=self.chunk_steps)
         flags = dict(sensors_on_nodes=False, noisy=False)
-        cached = any(replace(k, **flags) == bud.shape for k in states())
+        cached = any(replace(k, **flags) == bud.shape and d == name for k, d in states())
         bud.without("process", *(("fields",) if cached else ())).refuse_if_too_big()
         self.shape = batch_shape(self.scenarios, self.chunk_steps)
-        self._st = State.get(self.shape)
+        self._st = State.get(self.shape, drivers.DRIVERS[name])
         with naming_overrides(base):
             self.driver = drivers.make(name, self)
         self.sensor_positions = sensor_positions(base)

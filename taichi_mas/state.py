@@ -56,85 +56,99 @@ def states() -> dict:
     return runtime_cache("states")
 
 
+INFO = "info"  # set up from the configs by Simulation.reset(); no step changes it
+STATE = "state"  # what one step hands to the next: a checkpoint holds it
+SCRATCH = "scratch"  # written and read within one step (or one chunk of rows)
+BYTES = {"f64": 8, "i32": 4}
+
+
+@dataclass(frozen=True)
+class Spec:
+    """One field: its element type ("real" is the run's precision), its shape
+    and its kind (INFO, STATE or SCRATCH). Allocation (State), the memory
+    budget and checkpoints all read these."""
+
+    dtype: str
+    shape: tuple[int, ...]
+    kind: str
+
+    def nbytes(self, precision: str) -> int:
+        return (4 if self.dtype == "real" and precision == "f32" else BYTES.get(self.dtype, 8)) * math.prod(self.shape)
+
+
+def spec_bytes(specs: dict[str, Spec], precision: str) -> int:
+    return sum(s.nbytes(precision) for s in specs.values())
+
+
 class State:
-    """The fields of one batch, structure of arrays, sizes as attributes."""
+    """The fields of one batch, structure of arrays, sizes as attributes: the
+    model's own (:meth:`specs`) and the scratch of the driver that runs it."""
 
     @staticmethod
-    def specs(sh: Shape) -> dict[str, tuple[str, tuple[int, ...]]]:
-        """name -> (dtype, shape) of every field: "real" is the run's
-        precision. The one list that both allocates (__init__) and budgets
-        (taichi_mas.budget) the fields."""
+    def specs(sh: Shape) -> dict[str, Spec]:
+        """name -> Spec of every field a batch has whatever its driver."""
         B = sh.B
         one = lambda n: max(n, 1)  # noqa: E731  (Taichi fields need non-zero sizes)
         ns, nr = one(sh.n_sensors), one(sh.n_robots)
         nm, ng = (ns, one(sh.n_sensor_groups)) if sh.moving_sensors else (1, 1)
         mo = sh.max_overlap if sh.gabriel else 1
         mn = sh.max_neighbours if sh.gabriel else 1
-        n_blocks = max(1, math.ceil(sh.n_sensors / SENSOR_BLOCK))
         return {
-            "rho": ("real", (B, 2, sh.nx, sh.ny)),
+            "rho": Spec("real", (B, 2, sh.nx, sh.ny), STATE),
             # struct fields (params.STRUCTS): the last axis is the struct's width
-            "par": ("f64", (B, I.width(I.REAL))),
-            "ipar": ("i32", (B, I.width(I.INT))),
-            "src": ("f64", (B, one(sh.n_sources), I.width(I.SOURCE))),
-            "src_flag": ("i32", (B, one(sh.n_sources), I.width(I.SOURCE_FLAG))),
-            "src_wp": ("f64", (B, one(sh.n_sources), one(sh.max_src_wp), 2)),
-            "src_nwp": ("i32", (B, one(sh.n_sources))),
-            "ob_wp": ("f64", (B, one(sh.n_obstacles), one(sh.max_ob_wp), 2)),
-            "ob_nwp": ("i32", (B, one(sh.n_obstacles))),
-            "ob": ("f64", (B, one(sh.n_obstacles), I.width(I.OBSTACLE))),
-            "ob_flag": ("i32", (B, one(sh.n_obstacles), I.width(I.OBSTACLE_FLAG))),
-            "bc": ("f64", (B, len(I.SIDES), max(sh.nx, sh.ny), I.width(I.BOUNDARY))),  # per node along a side
-            "sensor_q": ("f64", (ns, 2)),
-            "sensor_ij": ("i32", (ns, 2)),
-            "sensor_t": ("f64", (ns, 2)),
+            "par": Spec("f64", (B, I.width(I.REAL)), INFO),
+            "ipar": Spec("i32", (B, I.width(I.INT)), INFO),
+            "src": Spec("f64", (B, one(sh.n_sources), I.width(I.SOURCE)), INFO),
+            "src_flag": Spec("i32", (B, one(sh.n_sources), I.width(I.SOURCE_FLAG)), INFO),
+            "src_wp": Spec("f64", (B, one(sh.n_sources), one(sh.max_src_wp), 2), INFO),
+            "src_nwp": Spec("i32", (B, one(sh.n_sources)), INFO),
+            "ob_wp": Spec("f64", (B, one(sh.n_obstacles), one(sh.max_ob_wp), 2), INFO),
+            "ob_nwp": Spec("i32", (B, one(sh.n_obstacles)), INFO),
+            "ob": Spec("f64", (B, one(sh.n_obstacles), I.width(I.OBSTACLE)), INFO),
+            "ob_flag": Spec("i32", (B, one(sh.n_obstacles), I.width(I.OBSTACLE_FLAG)), INFO),
+            "bc": Spec("f64", (B, len(I.SIDES), max(sh.nx, sh.ny), I.width(I.BOUNDARY)), INFO),  # per node along a side
+            "sensor_q": Spec("f64", (ns, 2), STATE),
+            "sensor_ij": Spec("i32", (ns, 2), STATE),
+            "sensor_t": Spec("f64", (ns, 2), STATE),
             # moving sensors (mobile.py), one element each where none moves
-            "sensor_group": ("i32", (nm,)),
-            "sensor_home": ("f64", (nm, 2)),
-            "sensor_v": ("f64", (nm, 2)),
-            "sensor_goal": ("f64", (nm, 2)),
-            "sensor_wp": ("f64", (1, ng, one(sh.max_sensor_wp), 2)),
-            "sensor_nwp": ("i32", (1, ng)),
-            "sensor_par": ("f64", (ng, 4)),
-            "sensor_steer": ("i32", (ng,)),
-            "reading": ("real", (B, ns)),
-            "label": ("i32", (B, ns)),
-            "pos": ("f64", (B, nr, 2)),
-            "vel": ("f64", (B, nr, 2)),
-            "centroid": ("f64", (B, nr, 2)),
-            "release": ("f64", (B, nr)),
-            "cell_acc": ("f64", (B, nr, 3)),
-            "cell_count": ("i32", (B, nr)),
-            "cell_sum": ("f64", (B, nr)),
-            "cell_start": ("i32", (B, nr + 1)),
-            "cell_fill": ("i32", (B, nr)),
-            "comm_radius": ("f64", (B, nr)),
-            "member": ("i32", (B, ns, mo)),
-            "cell_members": ("i32", (B, ns * mo)),
-            "n_member": ("i32", (B, ns)),
-            "neighbour": ("i32", (B, nr, mn)),
-            "n_neighbour": ("i32", (B, nr)),
-            "poly": ("f64", (B, nr, 2, 4 + mn + 1, 2)),
-            "n_vertex": ("i32", (B, nr)),
-            "poly_side": ("i32", (B, nr)),
-            "cell_radius": ("f64", (B, nr)),
-            "overlap": ("f64", (B,)),
-            "overflow": ("i32", (B,)),
-            "block_acc": ("f64", (B, n_blocks, 4)),  # per sensor block: sum, safe, in 2+ cells, overdosed
-            "row_acc": ("f64", (B, sh.nx)),
-            # the ledger (docs/model.md §13): engine.L_* columns; per robot (released, this step's);
-            # per row the boundary inflow of the step's substeps so far
-            "ledger": ("f64", (B, 6)),
-            "ledger_r": ("f64", (B, nr, 2)),
-            "flux_row": ("f64", (B, sh.nx)),
-            # the GPU driver's tree sums (engine.FAN): readings and safe counts, the mass
-            "sensor_fan": ("f64", (B, engine.fan_storage(sh.n_sensors), 3)),
-            "mass_fan": ("f64", (B, engine.fan_storage(sh.nx * sh.ny), 1)),
-            "unavoidable_n": ("i32", (B,)),  # the robots whose collision this step was unavoidable
-            "series": ("f64", (B, sh.chunk_rows + 1, engine.n_columns(sh.n_robots))),
+            "sensor_group": Spec("i32", (nm,), INFO),
+            "sensor_home": Spec("f64", (nm, 2), INFO),
+            "sensor_v": Spec("f64", (nm, 2), STATE),
+            "sensor_goal": Spec("f64", (nm, 2), STATE),
+            "sensor_wp": Spec("f64", (1, ng, one(sh.max_sensor_wp), 2), INFO),
+            "sensor_nwp": Spec("i32", (1, ng), INFO),
+            "sensor_par": Spec("f64", (ng, 4), INFO),
+            "sensor_steer": Spec("i32", (ng,), INFO),
+            "reading": Spec("real", (B, ns), STATE),
+            "label": Spec("i32", (B, ns), STATE),
+            "pos": Spec("f64", (B, nr, 2), STATE),
+            "vel": Spec("f64", (B, nr, 2), STATE),
+            "centroid": Spec("f64", (B, nr, 2), STATE),
+            "release": Spec("f64", (B, nr), STATE),
+            "cell_acc": Spec("f64", (B, nr, 3), STATE),
+            "cell_count": Spec("i32", (B, nr), STATE),
+            "cell_sum": Spec("f64", (B, nr), STATE),
+            "cell_start": Spec("i32", (B, nr + 1), STATE),
+            "cell_fill": Spec("i32", (B, nr), STATE),
+            "comm_radius": Spec("f64", (B, nr), INFO),
+            "member": Spec("i32", (B, ns, mo), STATE),
+            "cell_members": Spec("i32", (B, ns * mo), STATE),
+            "n_member": Spec("i32", (B, ns), STATE),
+            "neighbour": Spec("i32", (B, nr, mn), STATE),
+            "n_neighbour": Spec("i32", (B, nr), STATE),
+            "poly": Spec("f64", (B, nr, 2, 4 + mn + 1, 2), STATE),
+            "n_vertex": Spec("i32", (B, nr), STATE),
+            "poly_side": Spec("i32", (B, nr), STATE),
+            "cell_radius": Spec("f64", (B, nr), STATE),
+            "overlap": Spec("f64", (B,), STATE),
+            "overflow": Spec("i32", (B,), STATE),
+            # the ledger (docs/model.md §13): engine.L_* columns; per robot (released, this step's)
+            "ledger": Spec("f64", (B, 6), STATE),
+            "ledger_r": Spec("f64", (B, nr, 2), STATE),
+            "series": Spec("f64", (B, sh.chunk_rows + 1, engine.n_columns(sh.n_robots)), SCRATCH),
         }
 
-    def __init__(self, sh: Shape):
+    def __init__(self, sh: Shape, scratch: dict[str, Spec]):
         types = {"real": real_dtype(), "f64": ti.f64, "i32": ti.i32}
         self.shape = sh
         self.owner = None  # the Simulation using these fields now (Simulation.st checks it)
@@ -148,22 +162,36 @@ class State:
         self.noisy = sh.noisy
         self.max_overlap, self.max_neighbours = sh.max_overlap, sh.max_neighbours
         self.block = SENSOR_BLOCK
+        self.n_blocks = n_blocks(sh)
+        self.spec = {**self.specs(sh), **scratch}
         group = Group()
-        for name, (dtype, shape) in self.specs(sh).items():
+        for name, sp in self.spec.items():
             if name in I.STRUCTS:
                 decl, et = I.STRUCTS[name]
-                setattr(self, name, group.struct(decl, et, shape[:-1]))
+                setattr(self, name, group.struct(decl, et, sp.shape[:-1]))
             else:
-                setattr(self, name, group.field(types[dtype], shape))
+                setattr(self, name, group.field(types[sp.dtype], sp.shape))
         group.place()
-        self.n_blocks = self.block_acc.shape[1]
+
+    def fields_of(self, *kinds: str) -> dict:
+        """name -> field, for the plain (non-struct) fields of these kinds."""
+        return {name: getattr(self, name) for name, sp in self.spec.items() if sp.kind in kinds
+                and name not in I.STRUCTS}
 
     @classmethod
-    def get(cls, sh: Shape) -> "State":
-        st = states().get(sh)
+    def get(cls, sh: Shape, driver) -> "State":
+        """The fields of shape sh with the scratch of this driver class, made
+        once per process (a new set of fields compiles every kernel again)."""
+        key = (sh, driver.name)
+        st = states().get(key)
         if st is None:
-            st = states()[sh] = cls(sh)
+            st = states()[key] = cls(sh, driver.scratch_specs(sh))
         return st
+
+
+def n_blocks(sh: Shape) -> int:
+    """The sensor blocks of SENSOR_BLOCK sensors that the parallel driver reads a thread each."""
+    return max(1, math.ceil(sh.n_sensors / SENSOR_BLOCK))
 
 
 # What the members of one batch must share, with the key a message names:

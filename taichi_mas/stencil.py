@@ -114,12 +114,12 @@ def interior(src: ti.template(), rm, rc, rp, dst: ti.template(), ro, cx, cy, zer
         u = ti.Vector([src[0, 0, rm, jb * W + 1 + e] for e in ti.static(range(W))])
         d = ti.Vector([src[0, 0, rp, jb * W + 1 + e] for e in ti.static(range(W))])
         for e in ti.static(range(W)):
-            dst[0, 0, ro, jb * W + 1 + e] = c[e] + cx * (u[e] + d[e] - 2 * c[e]) + cy * (l[e] + r[e] - 2 * c[e])
+            dst[0, 0, ro, jb * W + 1 + e] = diffusion.interior_node(c[e], u[e], d[e], l[e], r[e], cx, cy)
     for e in ti.static(range((ny - 2) % W)):
         j = 1 + nb * W + e
         c = src[0, 0, rc, j]
-        dst[0, 0, ro, j] = (c + cx * (src[0, 0, rm, j] + src[0, 0, rp, j] - 2 * c)
-                            + cy * (src[0, 0, rc, j - 1] + src[0, 0, rc, j + 1] - 2 * c))
+        dst[0, 0, ro, j] = diffusion.interior_node(c, src[0, 0, rm, j], src[0, 0, rp, j], src[0, 0, rc, j - 1],
+                                                   src[0, 0, rc, j + 1], cx, cy)
 
 
 @ti.func
@@ -144,19 +144,17 @@ def interior_pair(src: ti.template(), ra, rb, rc, rd, dst: ti.template(), ob, oc
         cr = ti.Vector([src[0, 0, rcr, jb * W + 2 + e] for e in ti.static(range(W))])
         d = ti.Vector([src[0, 0, rd, jb * W + 1 + e] for e in ti.static(range(W))])
         for e in ti.static(range(W)):
-            dst[0, 0, ob, jb * W + 1 + e] = (bc[e] + cx * (a[e] + cc[e] - 2 * bc[e])
-                                             + cy * (bl[e] + br[e] - 2 * bc[e]))
+            dst[0, 0, ob, jb * W + 1 + e] = diffusion.interior_node(bc[e], a[e], cc[e], bl[e], br[e], cx, cy)
         for e in ti.static(range(W)):
-            dst[0, 0, oc, jb * W + 1 + e] = (cc[e] + cx * (bc[e] + d[e] - 2 * cc[e])
-                                             + cy * (cl[e] + cr[e] - 2 * cc[e]))
+            dst[0, 0, oc, jb * W + 1 + e] = diffusion.interior_node(cc[e], bc[e], d[e], cl[e], cr[e], cx, cy)
     for e in ti.static(range((ny - 2) % W)):
         j = 1 + nb * W + e
         b = src[0, 0, rb, j]
         c = src[0, 0, rc, j]
-        dst[0, 0, ob, j] = (b + cx * (src[0, 0, ra, j] + c - 2 * b)
-                            + cy * (src[0, 0, rb, j - 1] + src[0, 0, rb, j + 1] - 2 * b))
-        dst[0, 0, oc, j] = (c + cx * (b + src[0, 0, rd, j] - 2 * c)
-                            + cy * (src[0, 0, rc, j - 1] + src[0, 0, rc, j + 1] - 2 * c))
+        dst[0, 0, ob, j] = diffusion.interior_node(b, src[0, 0, ra, j], c, src[0, 0, rb, j - 1], src[0, 0, rb, j + 1],
+                                                   cx, cy)
+        dst[0, 0, oc, j] = diffusion.interior_node(c, b, src[0, 0, rd, j], src[0, 0, rc, j - 1], src[0, 0, rc, j + 1],
+                                                   cx, cy)
 
 
 @ti.func

@@ -30,10 +30,15 @@ def field_bytes(*objs):
     return sum(_bytes(f) for o in objs for f in vars(o).values())
 
 
-def test_fields_part_is_what_the_simulation_allocates():
-    sc = config.load(PAPER, ["voronoi.model=gabriel", "robots.layout=random", "robots.count=9"])
-    sim = Simulation(sc)
-    assert estimate(sc, "f64", render=False).parts["fields"] == field_bytes(sim.st)
+@pytest.mark.parametrize("engine", ["fused", "parallel", "gpu"])
+@pytest.mark.parametrize("model", ["exact", "gabriel"])
+def test_fields_part_is_what_the_simulation_allocates(engine, model):
+    # the State's fields (the model's and the driver's scratch) counted from
+    # what Taichi allocated, against the budget's count from the specs
+    sc = config.load(PAPER, [f"voronoi.model={model}", "robots.layout=random", "robots.count=9"])
+    sim = Simulation(sc, engine)
+    assert set(sim.st.spec) <= set(vars(sim.st))
+    assert estimate(sc, "f64", render=False, engine=engine).parts["fields"] == field_bytes(sim.st)
 
 
 @pytest.mark.parametrize("sets", [["voronoi.model=gabriel", "robots.layout=random", "robots.count=9"],

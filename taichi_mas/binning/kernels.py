@@ -164,9 +164,6 @@ def assign(st: ti.template(), bn: ti.template(), cs: ti.template()):
     for b, r in ti.ndrange(st.B, st.n_robots):
         if bn.due[b]:
             cells.clear_cells(st, b, r)
-    for b, blk in ti.ndrange(st.B, st.n_blocks):
-        if bn.due[b]:
-            st.block_acc[b, blk, 2] = 0.0
     for b, t in ti.ndrange(st.B, bn.n_tiles):
         if bn.due[b] and tile_used(bn, t):
             tile_pass(st, bn, cs, b, t)

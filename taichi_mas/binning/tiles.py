@@ -125,7 +125,7 @@ def _sensor(st: ti.template(), bn: ti.template(), b, e, ax, bx, ay, by):
     lies in its tile's box."""
     s = bn.sperm[e]
     q = cells.sensor_q(st, s)
-    phi = ti.max(ti.cast(st.reading[b, s], ti.f64), 0.0)
+    phi = cells.density(st.reading[b, s])
     inside = q[0] >= ax and q[0] <= bx and q[1] >= ay and q[1] <= by
     return s, q, phi, inside
 
@@ -154,9 +154,10 @@ def _exact_sweep(st: ti.template(), bn: ti.template(), cs: ti.template(), b, t, 
             mx = 0.0
             my = 0.0
             cnt = 0
-        m += phi
-        mx += phi * q[0]
-        my += phi * q[1]
+        dm, dmx, dmy = cells.moments(phi, q)
+        m += dm
+        mx += dmx
+        my += dmy
         cnt += 1
     if cur >= 0:
         _add_moments(st, cs, b, lo + cur_k if cur_k >= 0 else -1, cur, m, mx, my, cnt)
@@ -198,7 +199,8 @@ def _gabriel_sweep(st: ti.template(), bn: ti.template(), cs: ti.template(), b, t
                 else:
                     st.overflow[b] |= I.Overflow.OVERLAP
                 n_m += 1
-                _add_moments(st, cs, b, glo + a if inside else -1, i, phi, phi * q[0], phi * q[1], 1)
+                dm, dmx, dmy = cells.moments(phi, q)
+                _add_moments(st, cs, b, glo + a if inside else -1, i, dm, dmx, dmy, 1)
         st.n_member[b, s] = ti.min(n_m, st.max_overlap)
         if n_m > 1:
             n_over += 1
@@ -376,5 +378,4 @@ def combine(st: ti.template(), bn: ti.template(), cs: ti.template(), what: ti.te
                 n_over = 0
                 for j in range(COMBINE_PARTS):
                     n_over += bn.opart[b * COMBINE_PARTS + j]
-                # record_parallel adds block_acc[b, :, 2]: the member's total in block 0
-                st.block_acc[b, 0, 2] = n_over
+                st.overlap[b] = ti.cast(n_over, ti.f64) / ti.max(st.n_sensors, 1)

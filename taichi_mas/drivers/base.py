@@ -9,6 +9,8 @@ budget, checkpoints, the Simulation), through :mod:`taichi_mas.drivers`:
   the key, or None;
 - ``runs_on_gpu``: whether ``run.engine = "auto"`` may pick it on a GPU arch;
 - ``default_chunk_steps``: rows kept on the device between copies to NumPy;
+- ``scratch_specs(shape)``: the fields of its own that the State allocates
+  beside the model's (state.Spec, kind SCRATCH: written and read within a step);
 - ``budget_parts(sc, shape)``: bytes it holds beyond the State's fields,
   by what holds them (the budget's parts);
 - ``hook``: the control.controller hook where it runs one, else None;
@@ -34,6 +36,10 @@ class Driver:
     @classmethod
     def refusal(cls, sc) -> ConfigError | None:
         return None
+
+    @classmethod
+    def scratch_specs(cls, sh) -> dict:
+        return {}
 
     @classmethod
     def budget_parts(cls, sc, shape) -> dict[str, int]:

@@ -42,7 +42,8 @@ from ..motion import vec2
 from ..runtime import cache, static_loop_cap
 from ..step import At
 from . import prims
-from .parallel import ParallelDriver
+from ..state import SCRATCH, Spec
+from .parallel import row_inflow_specs, ParallelDriver
 
 
 class GPUFields:
@@ -165,7 +166,8 @@ def sort_cells(st: ti.template(), gf: ti.template(), n: ti.i32, n_items: ti.i32)
         prims.fold(gf.over, st.n_sensors, False, 2)
         for b in range(st.B):
             if engine.control_due(st, b, n):
-                st.block_acc[b, 0, 2] = gf.over[b, ti.static(prims.tree_storage(st.n_sensors, False) - 1), 0]
+                st.overlap[b] = (gf.over[b, ti.static(prims.tree_storage(st.n_sensors, False) - 1), 0]
+                                 / ti.max(st.n_sensors, 1))
     # members not due sort their last pairs again: a stable sort of pairs
     # already sorted (or of any pass's output) gives the same order
     prims.radix_sort(gf.cells)
@@ -197,13 +199,14 @@ def cell_sums(st: ti.template(), gf: ti.template(), n: ti.i32, n_pieces: ti.i32)
             if gf.cells.key[b, gf.cells.out, e] < R:
                 s = gf.cells.val[b, gf.cells.out, e]
                 v = ti.cast(st.reading[b, s], ti.f64)
-                phi = ti.max(v, 0.0)
+                phi = cells.density(v)
                 q = cells.sensor_q(st, s)
             gf.tree[b, e, 3] = v
             if due:
-                gf.tree[b, e, 0] = phi
-                gf.tree[b, e, 1] = phi * q[0]
-                gf.tree[b, e, 2] = phi * q[1]
+                m, mx, my = cells.moments(phi, q)
+                gf.tree[b, e, 0] = m
+                gf.tree[b, e, 1] = mx
+                gf.tree[b, e, 2] = my
     prims.fold(gf.tree, gf.cells.n, True, 1)
     P = ti.static(gf.parts.shape[2])
     if ti.static(st.B * R * P <= static_loop_cap()):
@@ -380,12 +383,10 @@ def record(st: ti.template(), gf: ti.template(), n: ti.i32, p: ti.i32, row: ti.i
             st.mass_fan[b, e - b * per, 0] = _mass_chunk(st, b, e - b * per, p)
     prims.fold(st.mass_fan, st.nx * st.ny, False, 2)
     for b, r in ti.ndrange(st.B, st.n_robots):
-        on = engine.is_active(st, b, n) and st.ipar[b].mode != I.Mode.UNCONTROLLED
+        on = engine.releasing(st, b, n)
         if st.ipar[b].own_release == 0:  # else a controller wrote them (controllers.Hook)
             cells.release_rate(st, b, r, on)
     for b in range(st.B):
-        if engine.control_due(st, b, n):
-            st.overlap[b] = st.block_acc[b, 0, 2] / ti.max(st.n_sensors, 1)
         last_s = ti.static(max(0, sum(sens[1:]) - 1))  # the tree's root (index 0 for one sensor or none)
         s_sum = st.sensor_fan[b, last_s, 0]
         n_safe = st.sensor_fan[b, last_s, 1]
@@ -471,6 +472,14 @@ class GPUDriver(ParallelDriver):
     name = "gpu"
     runs_on_gpu = True
     checkpoint_parts = ("GPU driver's sorts",)
+
+    @classmethod
+    def scratch_specs(cls, sh) -> dict[str, Spec]:
+        """The tree sums (fan-in engine.FAN) of the readings, safe and
+        overdosed counts, and of the mass; the parallel driver's row inflows."""
+        return {"sensor_fan": Spec("f64", (sh.B, engine.fan_storage(sh.n_sensors), 3), SCRATCH),
+                "mass_fan": Spec("f64", (sh.B, engine.fan_storage(sh.nx * sh.ny), 1), SCRATCH),
+                **row_inflow_specs(sh)}
 
     @classmethod
     def budget_parts(cls, sc, sh) -> dict[str, int]:

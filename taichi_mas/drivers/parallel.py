@@ -26,9 +26,16 @@ from ..binning.binner import Candidates
 from ..binning.grid import COMBINE_PARTS, SUP_SLOTS, TILE_SLOTS, tile_split
 from ..controllers import Hook
 from ..fields import plain_fields
-from ..state import SENSOR_BLOCK
+from ..state import SCRATCH, SENSOR_BLOCK, Spec, n_blocks
 from ..step import WARM_STEP, At, run_step
 from .base import Driver
+
+
+def row_inflow_specs(sh) -> dict[str, Spec]:
+    """What both the parallel and the GPU driver keep through a step: per row
+    the boundary inflow of its substeps so far (closed by close_step), and the
+    robots whose collision this step was unavoidable (robots_parallel)."""
+    return {"flux_row": Spec("f64", (sh.B, sh.nx), SCRATCH), "unavoidable_n": Spec("i32", (sh.B,), SCRATCH)}
 
 
 class ParallelDriver(Driver):
@@ -43,6 +50,20 @@ class ParallelDriver(Driver):
         super().__init__(sim)
         self.fuse_substeps = sim.scenarios[0].run.fuse_substeps  # shared by the batch (BATCH_RULE)
         self.hook = Hook(sim) if sim.scenarios[0].control.controller else None
+
+    @classmethod
+    def scratch_specs(cls, sh) -> dict[str, Spec]:
+        """Per sensor block its sums (engine.read_parallel, cells_parallel),
+        per row its mass and boundary inflow, and the unavoidable count."""
+        blocks = (sh.B, n_blocks(sh))
+        return {
+            "block_sum": Spec("f64", blocks, SCRATCH),  # the readings
+            "block_safe": Spec("f64", blocks, SCRATCH),  # sensors in the safe band
+            "block_below": Spec("f64", blocks, SCRATCH),  # sensors below it (overdosed)
+            "block_overlap": Spec("f64", blocks, SCRATCH),  # sensors in 2+ cells (cells_parallel)
+            "mass_row": Spec("f64", (sh.B, sh.nx), SCRATCH),  # each row's share of the mass of rho(t_n)
+            **row_inflow_specs(sh),
+        }
 
     @classmethod
     def budget_parts(cls, sc, sh) -> dict[str, int]:

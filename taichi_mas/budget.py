@@ -26,17 +26,11 @@ from .layouts import sensor_count
 from .render.animation import BUFFER_BYTES
 from .render.raster import view_size
 from .runtime import _device_name
-from .state import State, sized_shape, spec_bytes
+from .fields import spec_bytes
+from .state import State, saved_specs, sized_shape
 
 
 REAL_BYTES = {"f32": 4, "f64": 8}
-# resident besides the fields: Python, NumPy, Taichi with LLVM and the compiled
-# kernels, an allowance by driver. Peak RSS less the fields measured 2026-12-15
-# from 118 to 231 MiB by how the process starts (`python -c` or the console
-# script) and the kernel cache: the paper config (fused) 148 MiB under
-# `/usr/bin/time -v taichi-mas run ... --no-render`; field-only f32 runs
-# (parallel) 122-231 MiB (benchmarks/memory_bench.py, /usr/bin/time)
-PROCESS_BYTES = {"fused": 160 * 2 ** 20, "parallel": 240 * 2 ** 20, "gpu": 240 * 2 ** 20}
 # the animation's kernels, Pillow and matplotlib: a paper run with the GIF
 # peaked 174 MiB above one without; its buffers are counted apart
 RENDER_PROCESS_BYTES = 100 * 2 ** 20
@@ -62,6 +56,7 @@ class Budget:
     members: int
     precision: str
     shape: object  # the simulation.Shape the fields are sized by (sensor flags left False)
+    engine: str  # the driver, whose scratch the fields include (one State per shape and driver)
     rate: float  # node-updates/s used for the estimate
     rate_what: str
     notes: list = field(default_factory=list)
@@ -127,7 +122,7 @@ def combine(budgets: list[Budget]) -> Budget:
     first = budgets[0]
     shapes = {}
     for b in budgets:
-        shapes.setdefault(b.shape, b.parts["fields"])
+        shapes.setdefault((b.shape, b.engine), b.parts["fields"])
     keys = {k for b in budgets for k in b.parts}
     parts = {k: max(b.parts.get(k, 0) for b in budgets) for k in keys}
     parts["fields"] = sum(shapes.values())
@@ -168,7 +163,7 @@ def estimate(scenarios: Scenario | list[Scenario], precision: str = "f64", rende
                               f"elements {sp.shape}, more than the {MAX_INDEX:,} that Taichi's 32-bit indices reach; "
                               f"{FIXES_32.get(name_, FIXES_32['rho'])}")
     parts = {"fields": spec_bytes(specs, precision)}
-    parts["process"] = PROCESS_BYTES[name]
+    parts["process"] = driver.process_bytes
     driver_parts = driver.budget_parts(sc, sh)
     parts.update(driver_parts)
     n_cols = eng.n_columns(R)
@@ -189,7 +184,8 @@ def estimate(scenarios: Scenario | list[Scenario], precision: str = "f64", rende
         # a save holds a copy of every field it reads and the pickled bytes of
         # them at once, and pickling grows its buffer as it goes (measured:
         # a peak of 2.5x the fields), besides the rows so far (copied, pickled)
-        state = parts["fields"] + sum(driver_parts[k] for k in driver.checkpoint_parts if k in driver_parts)
+        state = spec_bytes(saved_specs(specs), precision) + sum(driver_parts[k] for k in driver.checkpoint_parts
+                                                                if k in driver_parts)
         parts["checkpoint save"] = 3 * state + 2 * (sc.n_steps + 1) * n_cols * 8
     setup = S * 120  # positions, the bilinear stencil and their temporaries
     if sc.initial.type == "file":
@@ -200,7 +196,7 @@ def estimate(scenarios: Scenario | list[Scenario], precision: str = "f64", rende
     available, what = available_memory()
     return Budget(where=sc.source_file or sc.name, parts=parts, available=available, available_what=what,
                   node_updates=float(B) * nodes * steps * subs, steps=steps, substeps=subs, nodes=nodes,
-                  members=B, precision=precision, shape=sh, rate=rate, rate_what=rate_what)
+                  members=B, precision=precision, shape=sh, engine=name, rate=rate, rate_what=rate_what)
 
 
 def available_memory() -> tuple[int | None, str]:
@@ -282,5 +278,4 @@ def _duration(s: float) -> str:
     return f"{s / 86400:.3g} days"
 
 
-__all__ = ["Budget", "BudgetError", "estimate", "combine", "available_memory", "measured_rate", "size_text",
-           "PROCESS_BYTES"]
+__all__ = ["Budget", "BudgetError", "estimate", "combine", "available_memory", "measured_rate", "size_text"]

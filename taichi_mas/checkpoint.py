@@ -4,11 +4,12 @@ summary.json numbers and GIF, bit for bit).
 
 What is saved (``DIR/checkpoint.pkl``):
 
-- every Taichi field that outlives a step: the State's (the field at both
-  parities, robots, cells and their lists, the ledger's books, the rows
-  buffer), the parallel driver's tile lists (binning) and the GPU driver's
-  sorted cell lists; the per-member parameters are not, they come from the
-  config again;
+- every Taichi field that outlives a step: the State's plain info and state
+  fields (state.saved_specs: the field at both parities, robots, cells and
+  their lists, the ledger's books), the parallel driver's tile lists
+  (binning) and the GPU driver's sorted cell lists (each driver's
+  checkpoint_fields); not the scratch, which a step writes before it reads
+  it, nor the per-member parameter structs, which come from the config again;
 - the Simulation's step, parity and rows so far; the sensor noise needs no
   state (a hash of seed, step and sensor);
 - the trackers' state: the snapshots so far, the animation's frames so far;
@@ -40,7 +41,6 @@ from . import __version__
 from .errors import CheckpointError
 from .fields import rows_from_numpy, rows_to_numpy
 from .runtime import current, llvm_backend
-from .state import INFO, STATE
 from .trackers import Tracker
 
 
@@ -65,7 +65,7 @@ def state_fields(sim) -> dict:
     """Every field of sim that a later step reads: the State's plain fields
     but its scratch (state.SCRATCH, rewritten within each step), and the
     driver's own (its checkpoint_fields: binning's lists, the GPU driver's sorts)."""
-    kept = sim.st.fields_of(INFO, STATE)
+    kept = sim.st.saved_fields()
     return {**{f"st.{k}": kept[k] for k in sorted(kept)}, **sim.driver.checkpoint_fields()}
 
 
@@ -244,7 +244,6 @@ class Checkpointer(Tracker):
             try:
                 self._save(sim)
             except (CheckpointError, OSError) as e:  # the run goes on; the next periodic saves are off
-
                 warnings.warn(f"checkpoints are off for the rest of this run: {e}")
                 self.every = 0.0
         if finished:  # the steps are done: a signal while the files are written stops the program as usual

@@ -20,6 +20,7 @@ from .render.figures import plot_dir, scenario_from_summary
 from .runner import one_screen, run_scenario, shown_path
 from .simulation import check_run
 from .sweep import load_spec, main as sweep_main, make_batches
+from .sweep.batches import check_members
 from .trackers import Diverged
 
 
@@ -150,6 +151,7 @@ def check(config: str, overrides=(), precision: str = "f64") -> str:
     plan = None
     if sc.sweep:
         plan = load_spec(config, overrides)  # every member built and validated
+        check_members(plan)  # and what a run of each would refuse before its first step
     check_run(sc)  # the driver's refusals and the controller, as `taichi-mas run` meets them
     bud = estimate(sc, precision, checkpoint=True).refuse_if_too_big()  # what `taichi-mas run` would need
     lines = [f"{config}: ok — {sc.grid.nx} x {sc.grid.ny} nodes, {sc.n_steps} steps of {sc.time.dt} s, "
@@ -242,6 +244,7 @@ def _dispatch(args) -> int:
         return bench_main(quick=args.quick, out=prepare_out(out, is_file=True), arch=args.arch)
     if args.cmd == "sweep":
         plan = load_spec(args.spec, args.overrides)  # a bad spec is named before the folder is made
+        check_members(plan)
         _budget([[m.scenario for m in bt.members] for bt in make_batches(plan.members, args.batch)],
                 args.precision, render=False)
         prepare_out(args.out)

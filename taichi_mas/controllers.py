@@ -200,6 +200,18 @@ class Hook:
         return (n >= self.react) & (n % self.period == 0)
 
     # --- the calls ---------------------------------------------------------------
+    def warm_up(self, st) -> None:
+        """Compile the read-backs and writes of an update (the observation;
+        targets, rates, the sensors' targets) without calling the controller.
+        Simulation.reset after the warm-up undoes what this wrote (restart)."""
+        self.observation(st, -1)
+        st.centroid.from_numpy(st.centroid.to_numpy())
+        st.release.from_numpy(st.release.to_numpy())
+        self._own_release(st, True)
+        self._own_release(st, False)
+        if self.steered.any():
+            set_targets(st, positions(st))
+
     def control(self, st, n: int) -> None:
         """At step n, after the cell update: update where due, release where active."""
         if n < 0:

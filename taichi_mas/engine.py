@@ -8,6 +8,10 @@ step) and the kernels the parallel and GPU drivers launch one after another:
 and read-back. The order of a step is decided in taichi_mas/drivers/ only
 (the fused driver's whole-step kernel is there too).
 
+The parallel kernels (``*_parallel``) read the parallel and GPU drivers'
+scratch (their ``scratch_specs``: block sums, row sums, row inflows), so
+they run on a State built for one of those drivers.
+
 The drivers agree to round-off, not bit for bit (tests/test_field.py: 1e-15
 on the field): their sums run in different orders (serial per member in the
 fused driver; per sensor block, tile and band in the parallel one; per block
@@ -36,8 +40,9 @@ C_T, C_MASS, C_SUM, C_SAFE, C_OVERLAP, C_UNAVOIDABLE, C_SOURCE_IN, C_RELEASED, C
 N_BASE = 10
 R_X, R_Y, R_VX, R_VY, R_CX, R_CY, R_U, R_DOBS, R_RELEASED = range(9)
 N_PER_ROBOT = 9
-# st.ledger's columns: the books through the last step, then the step under way's terms
-L_SOURCE_IN, L_RELEASED, L_BOUNDARY_OUT, L_STEP_SOURCE_IN, L_STEP_RELEASED, L_STEP_DROPPED = range(6)
+# st.ledger's columns, the books through the last step; st.ledger_step's, the step under way's terms
+L_SOURCE_IN, L_RELEASED, L_BOUNDARY_OUT = range(3)
+L_STEP_SOURCE_IN, L_STEP_RELEASED, L_STEP_DROPPED = range(3)
 NAN = float("nan")
 
 
@@ -132,7 +137,7 @@ def record_robot(st: ti.template(), b, r, row, n):
     st.series[b, row, rcol(r, R_CY)] = st.centroid[b, r, 1]
     st.series[b, row, rcol(r, R_U)] = st.release[b, r]
     st.series[b, row, rcol(r, R_DOBS)] = nearest_obstacle_distance(st, b, r, t)
-    st.series[b, row, rcol(r, R_RELEASED)] = st.ledger_r[b, r, 0]
+    st.series[b, row, rcol(r, R_RELEASED)] = st.released[b, r]
 
 
 @ti.func
@@ -232,7 +237,7 @@ def point_ledger(st: ti.template(), b, k, n):
 @ti.func
 def ledger_point(st: ti.template(), b, k, n):
     """Point k's terms of step n: (source in, released, dropped); an
-    actuator's release also into ledger_r[b, r, 1]."""
+    actuator's release also into released_step[b, r]."""
     added, dropped = point_ledger(st, b, k, n)
     src = ti.f64(0.0)
     rel = ti.f64(0.0)
@@ -240,7 +245,7 @@ def ledger_point(st: ti.template(), b, k, n):
         src = added
     else:
         rel = -added
-        st.ledger_r[b, k - st.n_sources, 1] = rel
+        st.released_step[b, k - st.n_sources] = rel
     return src, rel, dropped
 
 
@@ -255,9 +260,9 @@ def ledger_step(st: ti.template(), b, n):
         src += s
         rel += r
         drop += d
-    st.ledger[b, L_STEP_SOURCE_IN] = src
-    st.ledger[b, L_STEP_RELEASED] = rel
-    st.ledger[b, L_STEP_DROPPED] = drop
+    st.ledger_step[b, L_STEP_SOURCE_IN] = src
+    st.ledger_step[b, L_STEP_RELEASED] = rel
+    st.ledger_step[b, L_STEP_DROPPED] = drop
 
 
 @ti.func
@@ -265,14 +270,14 @@ def close_step(st: ti.template(), b, inflow):
     """After the substeps of a step: its terms into the books; inflow, the
     mass its substeps brought in through the boundary (diffusion.row_inflow)."""
     # a member's own entries (no atomic: on Vulkan an f64 one does not validate)
-    st.ledger[b, L_SOURCE_IN] = st.ledger[b, L_SOURCE_IN] + st.ledger[b, L_STEP_SOURCE_IN]
-    st.ledger[b, L_RELEASED] = st.ledger[b, L_RELEASED] + st.ledger[b, L_STEP_RELEASED]
-    st.ledger[b, L_BOUNDARY_OUT] = st.ledger[b, L_BOUNDARY_OUT] + (st.ledger[b, L_STEP_DROPPED] - inflow)
+    st.ledger[b, L_SOURCE_IN] = st.ledger[b, L_SOURCE_IN] + st.ledger_step[b, L_STEP_SOURCE_IN]
+    st.ledger[b, L_RELEASED] = st.ledger[b, L_RELEASED] + st.ledger_step[b, L_STEP_RELEASED]
+    st.ledger[b, L_BOUNDARY_OUT] = st.ledger[b, L_BOUNDARY_OUT] + (st.ledger_step[b, L_STEP_DROPPED] - inflow)
 
 
 @ti.func
 def close_robot(st: ti.template(), b, r):
-    st.ledger_r[b, r, 0] = st.ledger_r[b, r, 0] + st.ledger_r[b, r, 1]
+    st.released[b, r] = st.released[b, r] + st.released_step[b, r]
 
 
 @ti.kernel
@@ -504,8 +509,8 @@ def init_cells(st: ti.template()):
     the ledger's books are empty."""
     for b, q in st.ledger:
         st.ledger[b, q] = 0.0
-    for b, r, q in st.ledger_r:
-        st.ledger_r[b, r, q] = 0.0
+    for b, r in st.released:
+        st.released[b, r] = 0.0
     for b, r in ti.ndrange(st.B, st.n_robots):
         st.centroid[b, r, 0] = st.pos[b, r, 0]
         st.centroid[b, r, 1] = st.pos[b, r, 1]

@@ -16,10 +16,40 @@ in a tree of their own, so no field shares a tree with one of another size.
     g.place()          # before any kernel touches them
 """
 
+import math
+from dataclasses import dataclass
+
 import taichi as ti
 
 from .params import struct_type
 from .runtime import llvm_backend
+
+
+INFO = "info"  # set up from the configs by Simulation.reset(); no step changes it
+STATE = "state"  # what one step hands to the next: a checkpoint holds it
+SCRATCH = "scratch"  # written and read within one step (or one chunk of rows)
+BYTES = {"f64": 8, "i32": 4}
+
+
+@dataclass(frozen=True)
+class Spec:
+    """One field: its element type ("real" is the run's precision), its shape
+    and its kind (INFO, STATE or SCRATCH). Allocation (State), the memory
+    budget and checkpoints all read these."""
+
+    dtype: str
+    shape: tuple[int, ...]
+    kind: str
+
+    def nbytes(self, precision: str) -> int:
+        return (4 if self.dtype == "real" and precision == "f32" else BYTES.get(self.dtype, 8)) * math.prod(self.shape)
+
+
+def spec_bytes(specs: dict[str, Spec], precision: str) -> int:
+    return sum(s.nbytes(precision) for s in specs.values())
+
+
+DTYPES = {"f64": ti.f64, "i32": ti.i32}
 
 
 def _size(dtype) -> int:
@@ -35,6 +65,10 @@ class Group:
         f = ti.field(dtype)
         self._pending.append((_size(dtype), len(self._pending), f, tuple(shape)))
         return f
+
+    def from_specs(self, specs: dict) -> dict:
+        """name -> a field of each Spec (element types f64 and i32; "real" is the State's own)."""
+        return {name: self.field(DTYPES[sp.dtype], sp.shape) for name, sp in specs.items()}
 
     def struct(self, decl, dtype, shape):
         """A struct field of one element type (params.struct_type), members side by side."""

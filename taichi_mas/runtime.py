@@ -262,7 +262,6 @@ def _device_name(arch: str) -> str:
 def versions() -> dict:
     import taichi as ti
 
-
     return {"taichi_mas": __version__, "taichi": ".".join(map(str, ti.__version__)),
             "numpy": np.__version__, "python": sys.version.split()[0],
             "platform": platform.platform()}

@@ -87,14 +87,15 @@ class Simulation:
             self.driver = drivers.make(name, self)
         self.sensor_positions = sensor_positions(base)
         self.compile_time_s = 0.0
-        self.reset()
+        initial = {b: load_initial_file(sc) for b, sc in enumerate(self.scenarios) if sc.initial.type == "file"}
+        self.reset(initial)
         self._warm_up()  # every kernel a step runs, compiled now: the first advance is as fast as the next
-        self.reset()  # the warm-up's step -1 moved the field: set everything up again
+        self.reset(initial)  # the warm-up's step -1 moved the field: set everything up again
 
     @property
     def st(self) -> State:
-        """The fields of this batch. Simulations of one shape share one set of
-        fields (a new set means compiling every kernel again), so building a
+        """The fields of this batch. Simulations of one shape and driver share
+        one set of fields (a new set means compiling every kernel again), so building a
         second one takes them over; every access of the first then refuses
         instead of reading or advancing the other's state."""
         if self._st.owner is not self:
@@ -106,8 +107,10 @@ class Simulation:
         return self._st
 
     # --- set-up -----------------------------------------------------------
-    def reset(self):
-        """Take over the fields and start again from t = 0."""
+    def reset(self, initial: dict | None = None):
+        """Take over the fields and start again from t = 0. initial: member ->
+        its initial.path array, where already loaded (construction loads each
+        once for its two set-ups)."""
         self._st.owner = self
         st, sh, B = self.st, self.shape, self.shape.B
         tables = {name: I.Table(decl, getattr(st, name).shape, np.float64 if et == ti.f64 else np.int32)
@@ -154,12 +157,15 @@ class Simulation:
             g = mobile.tables(self.scenarios[0], ns, max(sh.n_sensor_groups, 1), sh.max_sensor_wp)
             mobile.upload(st, g["home"], g["group"], g["wp"], g["nwp"], g["par"], g["steer"])
         none = np.zeros((1, 1))
+        initial = initial or {}
         for b, sc in enumerate(self.scenarios):
             ini = sc.initial
+            if ini.type == "file" and b not in initial:
+                initial[b] = load_initial_file(sc)
             kind = {"zero": engine.INITIAL_ZERO, "gaussian": engine.INITIAL_GAUSSIAN,
                     "file": engine.INITIAL_ARRAY}[ini.type]
             engine.fill_initial(st, b, kind, ini.amplitude, ini.center[0], ini.center[1], ini.sigma,
-                                load_initial_file(sc) if ini.type == "file" else none)
+                                initial[b] if ini.type == "file" else none)
         engine.init_cells(st)
         if self.driver.hook is not None:
             self.driver.hook.restart()

@@ -16,7 +16,7 @@ import taichi as ti
 from . import engine, mobile, params as I
 from .config import Scenario
 from .errors import ConfigError
-from .fields import Group
+from .fields import INFO, SCRATCH, STATE, Group, Spec
 from .layouts import sensor_count, sensor_positions, sensor_stencil, sensors_move
 from .runtime import cache as runtime_cache, current, real_dtype
 
@@ -54,30 +54,6 @@ class Shape:
 # compilation; batches of the same shape reuse one set per process.
 def states() -> dict:
     return runtime_cache("states")
-
-
-INFO = "info"  # set up from the configs by Simulation.reset(); no step changes it
-STATE = "state"  # what one step hands to the next: a checkpoint holds it
-SCRATCH = "scratch"  # written and read within one step (or one chunk of rows)
-BYTES = {"f64": 8, "i32": 4}
-
-
-@dataclass(frozen=True)
-class Spec:
-    """One field: its element type ("real" is the run's precision), its shape
-    and its kind (INFO, STATE or SCRATCH). Allocation (State), the memory
-    budget and checkpoints all read these."""
-
-    dtype: str
-    shape: tuple[int, ...]
-    kind: str
-
-    def nbytes(self, precision: str) -> int:
-        return (4 if self.dtype == "real" and precision == "f32" else BYTES.get(self.dtype, 8)) * math.prod(self.shape)
-
-
-def spec_bytes(specs: dict[str, Spec], precision: str) -> int:
-    return sum(s.nbytes(precision) for s in specs.values())
 
 
 class State:
@@ -142,9 +118,11 @@ class State:
             "cell_radius": Spec("f64", (B, nr), STATE),
             "overlap": Spec("f64", (B,), STATE),
             "overflow": Spec("i32", (B,), STATE),
-            # the ledger (docs/model.md §13): engine.L_* columns; per robot (released, this step's)
-            "ledger": Spec("f64", (B, 6), STATE),
-            "ledger_r": Spec("f64", (B, nr, 2), STATE),
+            # the ledger (docs/model.md §13), its columns engine.L_*
+            "ledger": Spec("f64", (B, 3), STATE),  # the books through the last step
+            "ledger_step": Spec("f64", (B, 3), SCRATCH),  # the step's terms, from record to close_step
+            "released": Spec("f64", (B, nr), STATE),  # each robot's release so far
+            "released_step": Spec("f64", (B, nr), SCRATCH),  # and this step's
             "series": Spec("f64", (B, sh.chunk_rows + 1, engine.n_columns(sh.n_robots)), SCRATCH),
         }
 
@@ -173,10 +151,9 @@ class State:
                 setattr(self, name, group.field(types[sp.dtype], sp.shape))
         group.place()
 
-    def fields_of(self, *kinds: str) -> dict:
-        """name -> field, for the plain (non-struct) fields of these kinds."""
-        return {name: getattr(self, name) for name, sp in self.spec.items() if sp.kind in kinds
-                and name not in I.STRUCTS}
+    def saved_fields(self) -> dict:
+        """name -> field, for what a checkpoint holds (saved_specs)."""
+        return {name: getattr(self, name) for name in saved_specs(self.spec)}
 
     @classmethod
     def get(cls, sh: Shape, driver) -> "State":
@@ -187,6 +164,12 @@ class State:
         if st is None:
             st = states()[key] = cls(sh, driver.scratch_specs(sh))
         return st
+
+
+def saved_specs(specs: dict[str, Spec]) -> dict[str, Spec]:
+    """The fields a checkpoint holds: the plain info and state fields (the
+    struct fields, the per-member tables, are set up from the config again)."""
+    return {k: sp for k, sp in specs.items() if sp.kind in (INFO, STATE) and k not in I.STRUCTS}
 
 
 def n_blocks(sh: Shape) -> int:

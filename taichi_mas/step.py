@@ -8,12 +8,14 @@ are or in which order they run.
 
 Each phase names the driver method that launches it. The observation of a
 step (items 1-4) is the phases with ``observes``: after the last step it
-is done once more, for the final row. The warm-up is the same list run at
-:data:`WARM_STEP`, before any member's reaction step (no cell update is
-due, no robot moves or releases); a phase that has work only where a
-member is due (the cell update, the controller) compiles that work there.
-The Simulation then sets its state up again, so the warm-up compiles
-exactly what a step launches and leaves nothing behind.
+is done once more, for the final row. The warm-up of the parallel and GPU
+drivers is the same list run at :data:`WARM_STEP`, before any member's
+reaction step (no cell update is due, no robot moves or releases); a phase
+that has work only where a member is due (the cell update, the controller)
+compiles that work there. The fused driver's one kernel holds the whole
+list, and its warm-up compiles that kernel. The Simulation then sets its
+state up again, so a warm-up compiles exactly what a step launches and
+leaves nothing behind.
 """
 
 from __future__ import annotations

@@ -76,20 +76,31 @@ def test_checkpoint_part_covers_what_a_save_holds(tmp_path):
     assert peak <= part <= 3 * peak, (peak, part)
 
 
-def test_tiles_and_rings_parts_are_near_the_allocation():
-    # the Lloyd step's tiles and the blocking rings are sized by formulas of
-    # their own modules; the estimate must stay within a quarter of them
-    from taichi_mas import binning, stencil
+@pytest.mark.parametrize("model", ["exact", "gabriel"])
+def test_tiles_part_is_what_the_binner_allocates(model):
+    # the Lloyd step's grid, tiles and first lists, counted from the specs
+    # the Binner allocates (a later update may replace the lists by longer
+    # ones: the estimate is of a new run)
+    from taichi_mas import binning
+
+    sc = config.load(PAPER, ["sensors.nx=60", "sensors.ny=50", f"voronoi.model={model}", "robots.layout=random",
+                             "robots.count=64", "time.T=0.002", "render.snapshots=[]", "run.engine=parallel"])
+    sim = Simulation(sc)
+    bn = binning.binner(sim.st)
+    assert estimate(sc, "f64", render=False).parts["tiles"] == field_bytes(bn, bn.cs)
+
+
+def test_rings_part_is_near_the_allocation():
+    # the blocking rings' strips follow Taichi's thread count, the estimate
+    # the machine's cores: within a third of each other
+    from taichi_mas import stencil
 
     sc = config.load(PAPER, ["grid.nx=1100", "grid.ny=1000", "sensors.nx=300", "sensors.ny=300",
                              "robots.layout=random", "robots.count=64", "time.T=0.002", "render.snapshots=[]"])
     sim = Simulation(sc)
     sim.advance(1)
     b = estimate(sc, "f64", render=False)
-    bn = binning.binner(sim.st)
-    got_tiles = field_bytes(bn, bn.cs)
     assert sim.engine == "parallel" and sc.substeps > 1
-    assert 0.75 < b.parts["tiles"] / got_tiles < 1.25, (b.parts["tiles"], got_tiles)
     got_rings = field_bytes(stencil.blocking_for(sim.st))
     assert 0.75 < b.parts["blocking rings"] / got_rings < 1.33, (b.parts["blocking rings"], got_rings)
 

@@ -101,12 +101,15 @@ def test_only_the_registry_names_a_concrete_driver():
     assert set(drivers.DRIVERS) == {"fused", "parallel", "gpu"}
 
 
-@pytest.mark.parametrize("engine", sorted(drivers.DRIVERS))
-@pytest.mark.parametrize("model", ["exact", "gabriel"])
-def test_advancing_compiles_nothing_new(engine, model, monkeypatch):
-    # a cell update is due at step 2 (t_react = 0.002 s, dt = 0.002 s): the
-    # advance runs the update, the release and the robots' step too
-    sc = config.load(PAPER, [f"voronoi.model={model}", "robots.t_react=0.004", "time.T=0.02"])
+@pytest.mark.parametrize("engine,model,law", [(e, m, "") for e in sorted(drivers.DRIVERS) for m in ("exact", "gabriel")]
+                         + [("parallel", "exact", "taichi_mas.laws:PIRelease"), ("gpu", "gabriel", "taichi_mas.laws:CVT")])
+def test_advancing_compiles_nothing_new(engine, model, law, monkeypatch):
+    # a cell update is due at step 2 (t_react = 0.004 s, dt = 0.002 s): the
+    # advance runs the update, the release and the robots' step too; with a
+    # law of the user's, its observation's read-backs and its writes
+    sets = [f"voronoi.model={model}", "robots.t_react=0.004", "time.T=0.02"]
+    sets += [f"control.controller={law}"] + (["control.params.K_i=0.005"] if "PI" in law else []) if law else []
+    sc = config.load(PAPER, sets)
     sim = Simulation(sc, engine)
     compiled = []
     real = kernel_impl.Kernel.materialize

@@ -8,12 +8,20 @@ import numpy as np
 import taichi as ti
 
 from .. import engine, params as I
+from ..fields import DTYPES, SCRATCH, STATE, Spec, spec_bytes
+from ..state import n_blocks
 from ..runtime import cache
 from .grid import COMBINE_PARTS, GEOMETRY, GRID, SUP_SLOTS, TILE_SLOTS, tile_split
 from .kernels import assign, cell_sums, prepare, sensor_box, sort_sensors
 
 
 # --- Python side -------------------------------------------------------------------
+
+def allocate(obj, specs: dict) -> None:
+    """A field of each spec as an attribute of obj, each placed by itself
+    (ti.field(shape=...)), as the binner's kernels were compiled for."""
+    for name, sp in specs.items():
+        setattr(obj, name, ti.field(DTYPES[sp.dtype], shape=sp.shape))
 
 @ti.kernel
 def _set_grid(bn: ti.template(), geo: ti.types.ndarray(), grid: ti.types.ndarray()):
@@ -32,57 +40,71 @@ class Candidates:
         self.fixed = B * n_tiles * TILE_SLOTS
         self.shared_capacity = max(shared_capacity, 1)
         self.gabriel_capacity = max(gabriel_capacity, 1)
-        self.cand = ti.field(ti.i32, shape=self.fixed + B * self.shared_capacity)
-        self.gcand = ti.field(ti.i32, shape=B * self.gabriel_capacity)
+        allocate(self, self.specs(B, n_tiles, shared_capacity, gabriel_capacity, gabriel))
+
+    @staticmethod
+    def specs(B: int, n_tiles: int, shared_capacity: int, gabriel_capacity: int, gabriel: bool) -> dict[str, Spec]:
+        n_cand = B * n_tiles * TILE_SLOTS + B * max(shared_capacity, 1)
+        n_gcand = B * max(gabriel_capacity, 1)
         # per entry of the lists that index a tile's partial sums (the
         # Gabriel lists with Gabriel cells, else the nearest-robot lists):
         # its tile's mass and moments (or reading sum) and count for that
         # robot, written by the tile's own thread only
-        n_acc = self.gcand.shape[0] if gabriel else self.cand.shape[0]
-        self.acc = ti.field(ti.f64, shape=(n_acc, 3))
-        self.cnt = ti.field(ti.i32, shape=n_acc)
+        n_acc = n_gcand if gabriel else n_cand
+        return {"cand": Spec("i32", (n_cand,), STATE), "gcand": Spec("i32", (n_gcand,), STATE),
+                "acc": Spec("f64", (n_acc, 3), SCRATCH), "cnt": Spec("i32", (n_acc,), SCRATCH)}
 
 
 class Binner:
     """The grid, tile and list fields of one :class:`simulation.State`."""
 
     def __init__(self, st):
-        B, R = st.B, max(st.n_robots, 1)
-        self.split = sx, sy = tile_split(st.n_sensors, st.n_robots)
-        self.n_cells = G = R  # cells_x * cells_y <= G
-        self.n_tiles = T = G * sx * sy
-        f64, i32 = ti.f64, ti.i32
-        self.due = ti.field(i32, shape=B)
-        self.box_part = ti.field(f64, shape=(st.n_blocks, 4))
-        self.box = ti.field(f64, shape=4)  # x0, x1, y0, y1 of the sensors
-        self.geo = I.struct_type(GEOMETRY, f64).field(shape=1)
-        self.grid = I.struct_type(GRID, i32).field(shape=1)
-        self.sstart = ti.field(i32, shape=T + 1)
-        self.sfill = ti.field(i32, shape=T)
-        self.sperm = ti.field(i32, shape=max(st.n_sensors, 1))
-        self.cell_used = ti.field(i32, shape=G)
-        self.pad = ti.field(f64, shape=B)
-        self.rstart = ti.field(i32, shape=(B, G + 1))
-        self.rfill = ti.field(i32, shape=(B, G))
-        self.rlist = ti.field(i32, shape=(B, R))
-        self.rcell = ti.field(i32, shape=(B, R))
-        self.sup = ti.field(i32, shape=B * G * SUP_SLOTS)
-        self.sup_len = ti.field(i32, shape=B * G)
-        self.clen = ti.field(i32, shape=B * T)
-        self.cstart = ti.field(i32, shape=B * T)
-        g = B * T if st.gabriel else 1
-        self.gcount = ti.field(i32, shape=g)
-        self.gstart = ti.field(i32, shape=g)
-        self.glen = ti.field(i32, shape=g)
-        self.gfill = ti.field(i32, shape=g)
-        self.totals = ti.field(i32, shape=(B, 2))  # per member: shared part used, Gabriel lists' length
-        self.tover = ti.field(i32, shape=B * T)
-        self.cpart = ti.field(f64, shape=(B * COMBINE_PARTS, R, 4))  # per band: mass, moments, count
-        self.opart = ti.field(i32, shape=B * COMBINE_PARTS)
-        self.cs = Candidates(B, T, T, 8 * T if st.gabriel else 1, st.gabriel)
+        self.split = tile_split(st.n_sensors, st.n_robots)
+        self.n_cells = max(st.n_robots, 1)  # cells_x * cells_y <= n_cells
+        self.n_tiles = self.n_cells * self.split[0] * self.split[1]
+        allocate(self, self.specs(st.shape))
+        self.geo = I.struct_type(GEOMETRY, ti.f64).field(shape=1)
+        self.grid = I.struct_type(GRID, ti.i32).field(shape=1)
+        self.cs = Candidates(*self.first_lists(st.shape))
         self.owner = None
         self.timing = None
         self.refresh(st)
+
+    @staticmethod
+    def specs(sh) -> dict[str, Spec]:
+        """The plain fields of the grid, the tiles and the robots' lists
+        (besides them the GEOMETRY and GRID structs and the Candidates)."""
+        B, R = sh.B, max(sh.n_robots, 1)
+        sx, sy = tile_split(sh.n_sensors, sh.n_robots)
+        G = R
+        T = G * sx * sy
+        g = B * T if sh.gabriel else 1
+        i32 = lambda *shape: Spec("i32", shape, STATE)  # noqa: E731
+        f64 = lambda *shape: Spec("f64", shape, STATE)  # noqa: E731
+        return {
+            "due": i32(B), "box_part": f64(n_blocks(sh), 4), "box": f64(4),  # x0, x1, y0, y1 of the sensors
+            "sstart": i32(T + 1), "sfill": i32(T), "sperm": i32(max(sh.n_sensors, 1)), "cell_used": i32(G),
+            "pad": f64(B), "rstart": i32(B, G + 1), "rfill": i32(B, G), "rlist": i32(B, R), "rcell": i32(B, R),
+            "sup": i32(B * G * SUP_SLOTS), "sup_len": i32(B * G), "clen": i32(B * T), "cstart": i32(B * T),
+            "gcount": i32(g), "gstart": i32(g), "glen": i32(g), "gfill": i32(g),
+            "totals": i32(B, 2),  # per member: shared part used, Gabriel lists' length
+            "tover": i32(B * T),
+            "cpart": f64(B * COMBINE_PARTS, R, 4),  # per band: mass, moments, count
+            "opart": i32(B * COMBINE_PARTS),
+        }
+
+    @staticmethod
+    def first_lists(sh) -> tuple:
+        """Candidates' arguments before any update asked for more room."""
+        sx, sy = tile_split(sh.n_sensors, sh.n_robots)
+        T = max(sh.n_robots, 1) * sx * sy
+        return sh.B, T, T, 8 * T if sh.gabriel else 1, sh.gabriel
+
+    @staticmethod
+    def bytes(sh) -> int:
+        """What a new Binner holds: its fields, its two structs and its first lists."""
+        structs = 8 * len(GEOMETRY) + 4 * len(GRID)
+        return spec_bytes(Binner.specs(sh), "f64") + structs + spec_bytes(Candidates.specs(*Binner.first_lists(sh)), "f64")
 
     def refresh(self, st) -> None:
         """Re-read the sensor layout (grid, tiles, sensor order) and the

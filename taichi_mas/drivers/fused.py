@@ -15,7 +15,7 @@ from ..engine import (C_MASS, C_UNAVOIDABLE, SPREAD, add_sources, close_robot, c
                       ledger_step, releasing, robot_step, write_row)
 from ..errors import ConfigError
 from ..layouts import sensors_move
-from ..state import SCRATCH, Spec
+from ..fields import SCRATCH, Spec
 from ..step import PHASES
 from .base import Driver
 
@@ -193,6 +193,7 @@ class FusedDriver(Driver):
     name = "fused"
     runs_on_gpu = False  # one thread per member runs whole steps: a GPU would idle, lavapipe cuts it short
     default_chunk_steps = 2500  # a whole paper run per launch
+    process_bytes = 160 * 2 ** 20  # the paper config measured 148 MiB (Driver.process_bytes)
 
     @classmethod
     def scratch_specs(cls, sh) -> dict[str, Spec]:

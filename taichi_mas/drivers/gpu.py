@@ -2,31 +2,33 @@
 over (member, node), (member, sensor), (member, robot) or blocks of FAN of
 them, with every sum in a fixed order and no float atomics, so a GPU run repeats
 itself and compiles on Vulkan (whose 64-bit atomics spirv-val rejects). The
-order of a step (docs/model.md §11) is the parallel driver's
-(drivers/parallel.py); this class replaces the launches of items 1-4:
+phases of a step (taichi_mas/step.py) run as the parallel driver runs them
+(drivers/parallel.py); this class replaces the launches of five of them:
 
-1. read the sensors, a thread each, and sum the readings and the safe count
-   as tree sums of fan-in engine.FAN (:func:`read_sensors`);
-2. when due, the cells (:func:`sort_cells`: labels or Gabriel cells per
-   (member, sensor), the (cell, sensor) pairs sorted by cell with a stable
-   radix sort, prims.py); every step each cell's reading sum and, where due,
-   its moments and centroid, as range sums over a tree of the sorted pairs
-   (:func:`cell_sums`);
-3. the release rates, a thread per robot, the mass as a tree sum over the
-   nodes, and the row of step n (:func:`record`);
-4. the field's substeps, a thread per node, then the point sources and the
-   actuators (:func:`substep`): where a member has more than FAN of them,
-   their bilinear shares sorted by node and each node's added in point
-   order, so that for the same rates and places the splat is the serial
-   one's (engine.add_points) to the bit;
-5. the robots and obstacles, a thread each (the parallel driver's
-   :func:`engine.robots_parallel`, kept).
+- read: the sensors, a thread each, and the readings, safe and overdosed
+  counts as tree sums of fan-in engine.FAN (:func:`read_sensors`);
+- update_cells: when due, the cells (:func:`sort_cells`: labels or Gabriel
+  cells per (member, sensor), the (cell, sensor) pairs sorted by cell with a
+  stable radix sort, prims.py); every step each cell's reading sum and,
+  where due, its moments and centroid, as range sums over a tree of the
+  sorted pairs (:func:`cell_sums`);
+- record: the release rates, a thread per robot, the mass as a tree sum
+  over the nodes, and the row of step n (:func:`record`);
+- advance_field: the field's substeps, a thread per node, then the point
+  sources and the actuators (:func:`substep`): where a member has more than
+  FAN of them, their bilinear shares sorted by node and each node's added in
+  point order, so that for the same rates and places the splat is the
+  serial one's (engine.add_points) to the bit;
+- close_step: the ledger's terms of the step, as tree sums (:func:`close_step`).
+
+It keeps the parallel driver's control (the controller hook) and move (the
+robots and obstacles, a thread each: :func:`engine.robots_parallel`).
 
 The cell sums and the sensor sum and the mass are grouped differently from
 the fused driver's serial sums (a tree, not a row), which moves them by
 round-off. Runs on any arch (the CPU too, which is how the tests check it
 without a GPU); where the arch is a GPU, ``run.engine = "auto"`` picks it
-(simulation.engine_for).
+(drivers.choose).
 """
 
 
@@ -34,15 +36,14 @@ import weakref
 
 import taichi as ti
 
-from .. import cells, diffusion, engine, params as I, runtime, vulkan
+from .. import cells, diffusion, engine, runtime, vulkan
 from ..engine import FAN, fan_levels
 from ..errors import SimulationError
-from ..fields import Group, plain_fields
+from ..fields import SCRATCH, STATE, Group, Spec, plain_fields, spec_bytes
 from ..motion import vec2
 from ..runtime import cache, static_loop_cap
 from ..step import At
 from . import prims
-from ..state import SCRATCH, Spec
 from .parallel import row_inflow_specs, ParallelDriver
 
 
@@ -62,37 +63,55 @@ class GPUFields:
     """
 
     def __init__(self, st):
+        sh = st.shape
         g = Group()
-        B, S, R = st.B, st.n_sensors, st.n_robots
-        n = max(S * (st.max_overlap if st.gabriel else 1), 1)
-        self.cells = prims.Sorter(g, B, n, max(R, 1).bit_length())
-        self.tree = g.field(ti.f64, (B, prims.tree_storage(n, True), 4))
-        self.parts = g.field(ti.f64, (B, max(R, 1), prims.range_parts(n), 4))
-        self.over = g.field(ti.f64, (B, prims.tree_storage(max(S, 1), False), 1))
-        K = max(st.n_sources + R, 1)  # the ledger's terms per point (source in, released, dropped), their tree
-        self.points = g.field(ti.f64, (B, prims.tree_storage(K, True), 3))
-        self.rows = g.field(ti.f64, (B, prims.tree_storage(st.nx, False), 1))  # the rows' boundary inflows
-        node_bits = (st.nx * st.ny).bit_length()  # node keys 0 .. nx ny - 1, nx ny for "no share"
-        self.actuators = Points(g, B, st.n_sources, R, node_bits) if sorts_actuators(st.n_sources, R) else None
-        self.sources = Points(g, B, 0, st.n_sources, node_bits) if st.n_sources > engine.FAN else None
+        self.cells = prims.Sorter(g, *self._cells(sh))
+        for name, f in g.from_specs(self.own_specs(sh)).items():
+            setattr(self, name, f)
+        node_bits = self._node_bits(sh)
+        R = sh.n_robots
+        self.actuators = Points(g, sh.B, sh.n_sources, R, node_bits) if sorts_actuators(sh.n_sources, R) else None
+        self.sources = Points(g, sh.B, 0, sh.n_sources, node_bits) if sh.n_sources > engine.FAN else None
         self.sorted_actuators = self.actuators is not None  # flags for the kernels' ti.static
         self.sorted_sources = self.sources is not None
         g.place()
 
     @staticmethod
+    def _cells(sh) -> tuple[int, int, int]:
+        """(B, pairs, key bits) of the cells' sort."""
+        return sh.B, max(sh.n_sensors * (sh.max_overlap if sh.gabriel else 1), 1), max(sh.n_robots, 1).bit_length()
+
+    @staticmethod
+    def _node_bits(sh) -> int:
+        return (sh.nx * sh.ny).bit_length()  # node keys 0 .. nx ny - 1, nx ny for "no share"
+
+    @staticmethod
+    def own_specs(sh) -> dict[str, Spec]:
+        """The tree and range sums beside the sorts."""
+        B, S, R = sh.B, sh.n_sensors, sh.n_robots
+        n = GPUFields._cells(sh)[1]
+        K = max(sh.n_sources + R, 1)  # the ledger's terms per point (source in, released, dropped), their tree
+        return {"tree": Spec("f64", (B, prims.tree_storage(n, True), 4), STATE),
+                "parts": Spec("f64", (B, max(R, 1), prims.range_parts(n), 4), SCRATCH),
+                "over": Spec("f64", (B, prims.tree_storage(max(S, 1), False), 1), SCRATCH),
+                "points": Spec("f64", (B, prims.tree_storage(K, True), 3), SCRATCH),
+                "rows": Spec("f64", (B, prims.tree_storage(sh.nx, False), 1), SCRATCH)}  # the rows' boundary inflows
+
+    @staticmethod
+    def specs(sh) -> dict[str, Spec]:
+        """Every field __init__ allocates, by dotted name (what the budget counts)."""
+        out = {**{f"cells.{k}": v for k, v in prims.Sorter.specs(*GPUFields._cells(sh)).items()},
+               **GPUFields.own_specs(sh)}
+        for name, count, sorted_ in (("actuators", sh.n_robots, sorts_actuators(sh.n_sources, sh.n_robots)),
+                                     ("sources", sh.n_sources, sh.n_sources > engine.FAN)):
+            if sorted_:
+                out.update({f"{name}.{k}": v for k, v in Points.specs(sh.B, count, GPUFields._node_bits(sh)).items()})
+        return out
+
+    @staticmethod
     def bytes(sh) -> int:
         """What the fields take (the budget's "GPU driver" part)."""
-        B, S, R = sh.B, sh.n_sensors, sh.n_robots
-        n = max(S * (sh.max_overlap if sh.gabriel else 1), 1)
-        node_bits = (sh.nx * sh.ny).bit_length()
-        total = prims.Sorter.bytes(B, n, max(R, 1).bit_length())
-        total += 8 * B * (4 * prims.tree_storage(n, True) + 4 * max(R, 1) * prims.range_parts(n)
-                          + prims.tree_storage(max(S, 1), False)
-                          + 3 * prims.tree_storage(max(sh.n_sources + R, 1), True) + prims.tree_storage(sh.nx, False))
-        for count, sorted_ in ((R, sorts_actuators(sh.n_sources, R)), (sh.n_sources, sh.n_sources > engine.FAN)):
-            if sorted_:
-                total += prims.Sorter.bytes(B, 4 * count, node_bits) + 8 * B * 4 * count
-        return total
+        return spec_bytes(GPUFields.specs(sh), "f64")
 
 
 def sorts_actuators(n_sources: int, n_robots: int) -> bool:
@@ -109,7 +128,13 @@ class Points:
     def __init__(self, group, B: int, first: int, count: int, node_bits: int):
         self.first, self.count = first, count
         self.so = prims.Sorter(group, B, 4 * count, node_bits)
-        self.amt = group.field(ti.f64, (B, 4 * count))
+        self.amt = group.from_specs({"amt": self.specs(B, count, node_bits)["amt"]})["amt"]
+
+    @staticmethod
+    def specs(B: int, count: int, node_bits: int) -> dict[str, Spec]:
+        """The sort of the 4 count corner shares by node, and their amounts."""
+        return {**{f"so.{k}": v for k, v in prims.Sorter.specs(B, 4 * count, node_bits).items()},
+                "amt": Spec("f64", (B, 4 * count), SCRATCH)}
 
 
 def fields_for(st) -> GPUFields:
@@ -406,9 +431,9 @@ def record(st: ti.template(), gf: ti.template(), n: ti.i32, p: ti.i32, row: ti.i
     prims.fold(gf.points, max(K, 1), True, 1)
     for b in range(st.B):
         root = ti.static(prims.tree_storage(max(K, 1), True) - 1)
-        st.ledger[b, engine.L_STEP_SOURCE_IN] = gf.points[b, root, 0]
-        st.ledger[b, engine.L_STEP_RELEASED] = gf.points[b, root, 1]
-        st.ledger[b, engine.L_STEP_DROPPED] = gf.points[b, root, 2]
+        st.ledger_step[b, engine.L_STEP_SOURCE_IN] = gf.points[b, root, 0]
+        st.ledger_step[b, engine.L_STEP_RELEASED] = gf.points[b, root, 1]
+        st.ledger_step[b, engine.L_STEP_DROPPED] = gf.points[b, root, 2]
 
 
 @ti.kernel
@@ -495,9 +520,6 @@ class GPUDriver(ParallelDriver):
                 out.update(plain_fields(pts, f"gf.{name}."))
                 out.update(plain_fields(pts.so, f"gf.{name}.so."))
         return out
-
-    def before_restore(self, arrays: dict) -> None:
-        pass  # the GPU driver's fields never grow
 
     @staticmethod
     def parallel_extents(sh) -> dict:

@@ -18,15 +18,13 @@ the phases of taichi_mas.step, each a method below:
 
 from __future__ import annotations
 
-import math
 import os
 
 from .. import binning, engine, mobile, stencil
-from ..binning.binner import Candidates
-from ..binning.grid import COMBINE_PARTS, SUP_SLOTS, TILE_SLOTS, tile_split
+from ..binning.binner import Binner, Candidates
 from ..controllers import Hook
-from ..fields import plain_fields
-from ..state import SCRATCH, SENSOR_BLOCK, Spec, n_blocks
+from ..fields import SCRATCH, Spec, plain_fields
+from ..state import n_blocks
 from ..step import WARM_STEP, At, run_step
 from .base import Driver
 
@@ -40,7 +38,7 @@ def row_inflow_specs(sh) -> dict[str, Spec]:
 
 class ParallelDriver(Driver):
     """The order of a step as launches (advance); each item is a method a
-    subclass may replace (the GPU driver replaces items 1-4)."""
+    subclass may replace (the GPU driver replaces five of them)."""
 
     name = "parallel"
     runs_on_gpu = False  # CPU-tuned: row pairs per thread, temporal blocking, a tile's sensors a thread
@@ -69,18 +67,11 @@ class ParallelDriver(Driver):
     def budget_parts(cls, sc, sh) -> dict[str, int]:
         """The Lloyd step's tiles (binning) and the temporal-blocking rings (stencil)."""
         parts = {}
-        B, S, R = sh.B, sh.n_sensors, sh.n_robots
-        if S and R:
-            sx, sy = tile_split(S, R)
-            T = R * sx * sy
-            # the lists (cand, or gcand with Gabriel cells) and their per-entry partial sums (3 f64, a count)
-            entries = B * T * (8 if sh.gabriel else TILE_SLOTS + 1)
-            parts["tiles"] = (4 * S + B * T * (TILE_SLOTS * 4 + 4 * 4) + entries * (3 * 8 + 4)
-                              + B * R * (SUP_SLOTS * 4 + 4 * 8 * COMBINE_PARTS + 5 * 4)
-                              + B * (4 * S if sh.gabriel else 0) + math.ceil(S / SENSOR_BLOCK) * 32)
+        if sh.n_sensors and sh.n_robots:  # binning.update_cells bins only then
+            parts["tiles"] = Binner.bytes(sh)  # as allocated, before an update asks for longer lists
         if sh.substeps > 1 and sc.run.fuse_substeps > 1 and sh.nx * sh.ny >= stencil.MIN_BLOCK_NODES:
             rows = stencil.default_strip_rows(sh.nx, os.cpu_count())  # where stencil.blocking_pays (on a CPU)
-            parts["blocking rings"] = stencil.ring_elements(B, sh.nx, sh.ny, rows) * (4 if sh.precision == "f32" else 8)
+            parts["blocking rings"] = stencil.ring_elements(sh.B, sh.nx, sh.ny, rows) * (4 if sh.precision == "f32" else 8)
         return parts
 
     def checkpoint_fields(self) -> dict:
@@ -136,10 +127,13 @@ class ParallelDriver(Driver):
             binning.update_cells(st, at.n)
 
     def control(self, st, at: At) -> None:
-        """control.controller's targets and rates where one is set (Python,
-        which does nothing at step -1)."""
+        """control.controller's targets and rates where one is set (Python;
+        at step -1 it compiles its read-backs and writes, and calls nothing)."""
         if self.hook is not None:
-            self.hook.control(st, at.n)
+            if at.n < 0:
+                self.hook.warm_up(st)
+            else:
+                self.hook.control(st, at.n)
 
     def record(self, st, at: At) -> None:
         """Items 3-4: the release rates and the row, the sums combined in order."""

@@ -18,6 +18,7 @@ field (B, storage, columns) from an offset (:func:`level_starts`).
 import taichi as ti
 
 from ..engine import FAN, fan_levels
+from ..fields import SCRATCH, STATE, Spec
 
 
 def level_starts(n: int, with_items: bool) -> tuple[int, ...]:
@@ -118,20 +119,18 @@ class Sorter:
         self.passes, self.digit = radix_plan(key_bits)
         self.out = self.passes % 2
         self.blocks = -(-self.n // FAN)
-        m = (1 << self.digit) * self.blocks
-        self.key = group.field(ti.i32, (B, 2, self.n))
-        self.val = group.field(ti.i32, (B, 2, self.n))
-        self.hist = group.field(ti.i32, (B, m))
-        self.pos = group.field(ti.i32, (B, m))
-        self.fan = group.field(ti.i32, (B, tree_storage(m, False), 1))
-        self.off = group.field(ti.i32, (B, tree_storage(m, False), 1))
+        for name, f in group.from_specs(self.specs(B, n, key_bits)).items():
+            setattr(self, name, f)
 
     @staticmethod
-    def bytes(B: int, n: int, key_bits: int) -> int:
-        """What its fields take (for the budget)."""
+    def specs(B: int, n: int, key_bits: int) -> dict[str, Spec]:
+        """Its fields (what __init__ allocates and the budget counts)."""
         n = max(n, 1)
-        m = (1 << radix_plan(key_bits)[1]) * -(-n // FAN)
-        return 4 * B * (4 * n + 2 * m + 2 * tree_storage(m, False))
+        m = (1 << radix_plan(key_bits)[1]) * -(-n // FAN)  # digit bins x blocks
+        return {"key": Spec("i32", (B, 2, n), STATE), "val": Spec("i32", (B, 2, n), STATE),
+                "hist": Spec("i32", (B, m), SCRATCH), "pos": Spec("i32", (B, m), SCRATCH),
+                "fan": Spec("i32", (B, tree_storage(m, False), 1), SCRATCH),
+                "off": Spec("i32", (B, tree_storage(m, False), 1), SCRATCH)}
 
 
 @ti.func

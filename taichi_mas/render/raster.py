@@ -71,7 +71,6 @@ class Scene:
     title: str = ""
     boundary_lines: list = field(default_factory=list)  # (x0, y0, x1, y1, type) per boundary segment
 
-
     @classmethod
     def from_scenario(cls, sc, norm: cm.Norm, sensors=None):
         return cls(Lx=sc.grid.Lx, Ly=sc.grid.Ly, norm=norm,

@@ -13,9 +13,24 @@ import numpy as np
 from .. import config as cfg, engine, metrics
 from ..engine import n_columns
 from ..runtime import current
-from ..simulation import Simulation, batch_key as key
+from ..errors import ConfigError
+from ..simulation import Simulation, batch_key as key, check_run
 from ..trackers import Tracker
-from .spec import ROWS_BUDGET_BYTES, Member
+from .spec import ROWS_BUDGET_BYTES, Member, Plan
+
+
+def check_members(plan: Plan) -> None:
+    """What a Simulation of each member refuses before its first step beyond
+    the config's own checks (simulation.check_run: the driver's refusals, the
+    controller's loading), named by the member, before any batch runs."""
+    for m in plan.members:
+        try:
+            check_run(m.scenario)
+        except ConfigError as e:
+            msg = str(e)
+            src = plan.source
+            raise ConfigError(m.where(src) + msg[len(src):] if msg.startswith(src + ":") else msg,
+                              key=e.keys) from None
 
 
 # --- batches ------------------------------------------------------------------

@@ -55,6 +55,10 @@ class Member:
     values: dict  # swept key -> value, in column order
     scenario: cfg.Scenario
 
+    def where(self, source: str) -> str:
+        """How a message names this member: the spec, its id and its values."""
+        return f"{source} member {self.id} ({', '.join(f'{k}={_literal(v)}' for k, v in self.values.items())})"
+
 
 @dataclass(frozen=True)
 class Plan:
@@ -156,8 +160,7 @@ def expand(data: dict, overrides=(), source: str = "<dict>") -> Plan:
         values = dict(zip(keys, (v for pt in combo for v in pt)))
         mid = f"m{index:0{width}d}"
         d = cfg._deepcopy(base)
-        label = ", ".join(f"{k}={_literal(v)}" for k, v in values.items())
-        where = f"{source} member {mid} ({label})"
+        where = Member(index, mid, values, None).where(source)
         try:
             for k, v in values.items():
                 cfg.apply_override(d, f"{k}={_literal(v)}", where)

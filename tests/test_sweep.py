@@ -1,6 +1,9 @@
 """Sweep specs: expansion, errors, batching, the table, and the Ray engine."""
 
 import io
+import re
+import subprocess
+import sys
 import tomllib
 from pathlib import Path
 
@@ -229,3 +232,28 @@ def test_ray_lost_batch_keeps_other_rows_and_resume_runs_only_it(ray_plan, tmp_p
     report = sweep.run_sweep(plan, tmp_path, engine="ray", workers=2, resume=True, quiet=True)
     assert sorted(report["ran"]) == ["m00002", "m00003"]
     assert (tmp_path / "sweep.csv").read_text() == local
+
+
+@pytest.mark.parametrize("sweep_key,values,words", [
+    ("run.engine", '["auto", "fused"]', r"member m\d+ \(.*run\.engine=\"fused\".*\): run.engine = 'fused' .*cannot stop mid-step"),
+    ("control.controller", '["taichi_mas.laws:CVT", "no_such_module:Law"]', r"member m\d+ \(.*no_such_module.*importing no_such_module raised ModuleNotFoundError"),
+])
+def test_check_and_sweep_refuse_a_member_that_a_run_would_refuse(tmp_path, sweep_key, values, words):
+    # what only a run's start refuses (the driver's refusals, loading the
+    # controller) is refused for every member before any batch runs, naming it
+    text = TINY.read_text().replace('product = { "control.K_c" = [0.2, 0.8], "robots.count" = [2, 3] }',
+                                    f'product = {{ "control.K_c" = [0.2, 0.8], "{sweep_key}" = {values} }}')
+    text = text.replace('figure = { x = "robots.count", hue = "control.K_c" }', '')
+    if sweep_key == "run.engine":
+        text = text.replace("[control]\n", '[control]\ncontroller = "taichi_mas.laws:CVT"\n')
+    spec = tmp_path / "spec.toml"
+    spec.write_text(text)
+    from taichi_mas.cli import check
+
+    with pytest.raises(ConfigError, match=words):
+        check(str(spec))
+    out = tmp_path / "out"
+    r = subprocess.run([sys.executable, "-m", "taichi_mas.cli", "sweep", str(spec), "--out", str(out)],
+                       capture_output=True, text=True)
+    assert r.returncode == 2 and "Traceback" not in r.stderr and re.search(words, r.stderr), r.stderr
+    assert not out.exists()

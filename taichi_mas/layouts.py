@@ -61,22 +61,6 @@ def path_group_positions(sc, t: float) -> np.ndarray:
     return np.concatenate(out).reshape(-1, 2)
 
 
-def sensor_stencil(sc: Scenario, q: np.ndarray):
-    """Bilinear base node and fractions of each sensor (exact on nodes)."""
-    fx = q[:, 0] / sc.hx
-    fy = q[:, 1] / sc.hy
-    i0 = np.clip(np.floor(fx + 1e-9).astype(np.int64), 0, sc.grid.nx - 2)
-    j0 = np.clip(np.floor(fy + 1e-9).astype(np.int64), 0, sc.grid.ny - 2)
-    tx = np.clip(fx - i0, 0.0, 1.0)
-    ty = np.clip(fy - j0, 0.0, 1.0)
-    # a sensor within round-off of a node reads that node exactly
-    tx[np.abs(tx) < 1e-9] = 0.0
-    ty[np.abs(ty) < 1e-9] = 0.0
-    tx[np.abs(tx - 1) < 1e-9] = 1.0
-    ty[np.abs(ty - 1) < 1e-9] = 1.0
-    return np.stack([i0, j0], 1).astype(np.int32), np.stack([tx, ty], 1)
-
-
 def sensor_count(sc) -> int:
     """len(sensor_positions(sc)), counted without building them."""
     se = sc.sensors

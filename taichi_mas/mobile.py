@@ -11,7 +11,7 @@ A batch shares one set of sensors (simulation.BATCH_RULE), so they move once
 per step for the whole batch, in item 6 of the step with the robots
 (docs/model.md §11): the positions of step n+1 are ready before its
 readings. Each moved sensor's bilinear stencil is computed again there, by
-the rule of layouts.sensor_stencil.
+the rule of bilinear_stencil, as at set-up.
 """
 
 
@@ -24,7 +24,7 @@ from .motion import vec2
 
 # st.sensor_par's columns: speed, then k_p, k_v, a_max of a steered group
 G_SPEED, G_KP, G_KV, G_AMAX = range(4)
-SNAP = 1e-9  # layouts.sensor_stencil: within this fraction of a spacing, a sensor reads the node
+SNAP = 1e-9  # within this fraction of a spacing of a node, a sensor reads the node (bilinear_stencil)
 
 
 def shape_of(sc) -> dict:
@@ -85,15 +85,17 @@ def upload(st: ti.template(), home: ti.types.ndarray(), group: ti.types.ndarray(
 
 
 @ti.func
-def stencil(st: ti.template(), s, q):
-    """Sensor s's base node and fractions at q: layouts.sensor_stencil's
-    rule, the same floating-point steps (member 0's spacing, as set-up uses
-    the batch's first scenario)."""
+def bilinear_stencil(qx, qy, hx, hy, nx, ny):
+    """(i0, j0, tx, ty): the base node of the grid cell around (qx, qy) and
+    the point's fractions across it (docs/model.md §5), a point within SNAP
+    of a spacing of a node snapped onto it, so that it reads that node
+    exactly. The one rule of the sensors' stencils: set-up (stencils) and
+    moving sensors (stencil) both call it; reference/network.py is its twin."""
     snap = ti.f64(SNAP)  # not the run's float type: an f32 run would round 1e-9 to 9.99999972e-10
-    fx = q[0] / st.par[0].hx
-    fy = q[1] / st.par[0].hy
-    i0 = ti.min(ti.max(ti.cast(ti.floor(fx + snap), ti.i32), 0), st.nx - 2)
-    j0 = ti.min(ti.max(ti.cast(ti.floor(fy + snap), ti.i32), 0), st.ny - 2)
+    fx = qx / hx
+    fy = qy / hy
+    i0 = ti.min(ti.max(ti.cast(ti.floor(fx + snap), ti.i32), 0), nx - 2)
+    j0 = ti.min(ti.max(ti.cast(ti.floor(fy + snap), ti.i32), 0), ny - 2)
     tx = ti.min(ti.max(fx - ti.cast(i0, ti.f64), 0.0), 1.0)
     ty = ti.min(ti.max(fy - ti.cast(j0, ti.f64), 0.0), 1.0)
     if ti.abs(tx) < snap:
@@ -104,10 +106,40 @@ def stencil(st: ti.template(), s, q):
         tx = 1.0
     if ti.abs(ty - 1.0) < snap:
         ty = 1.0
+    return i0, j0, tx, ty
+
+
+@ti.func
+def stencil(st: ti.template(), s, q):
+    """Sensor s's stencil at q (member 0's spacing, as set-up uses the
+    batch's first scenario)."""
+    i0, j0, tx, ty = bilinear_stencil(q[0], q[1], st.par[0].hx, st.par[0].hy, st.nx, st.ny)
     st.sensor_ij[s, 0] = i0
     st.sensor_ij[s, 1] = j0
     st.sensor_t[s, 0] = tx
     st.sensor_t[s, 1] = ty
+
+
+@ti.kernel
+def _stencils(q: ti.types.ndarray(), ij: ti.types.ndarray(), t: ti.types.ndarray(), hx: ti.f64, hy: ti.f64,
+              nx: ti.i32, ny: ti.i32):
+    for s in range(q.shape[0]):
+        i0, j0, tx, ty = bilinear_stencil(q[s, 0], q[s, 1], hx, hy, nx, ny)
+        ij[s, 0] = i0
+        ij[s, 1] = j0
+        t[s, 0] = tx
+        t[s, 1] = ty
+
+
+def stencils(sc, q: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """The sensors' stencils at q (n, 2) on sc's grid: (n, 2) int32 base
+    nodes and (n, 2) fractions, by bilinear_stencil (needs runtime.init)."""
+    q = np.ascontiguousarray(q, dtype=np.float64).reshape(-1, 2)
+    ij = np.zeros((len(q), 2), dtype=np.int32)
+    t = np.zeros((len(q), 2))
+    if len(q):
+        _stencils(q, ij, t, sc.hx, sc.hy, sc.grid.nx, sc.grid.ny)
+    return ij, t
 
 
 @ti.kernel

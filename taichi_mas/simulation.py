@@ -22,7 +22,7 @@ from .budget import estimate
 from .config import Scenario, naming_overrides
 from .controllers import load_class
 from .errors import ConfigError, SimulationError
-from .layouts import sensor_positions, sensor_stencil
+from .layouts import sensor_positions
 from .runtime import current
 from .state import BATCH_RULE, SENSOR_BLOCK, Shape, State, batch_key, batch_shape, check_batch, states
 
@@ -151,7 +151,7 @@ class Simulation:
         tt = np.zeros((ns, 2))
         if len(q):
             qq[:len(q)] = q
-            ij[:len(q)], tt[:len(q)] = sensor_stencil(self.scenarios[0], q)
+            ij[:len(q)], tt[:len(q)] = mobile.stencils(self.scenarios[0], q)
         engine.upload(st, *(t.a for t in tables.values()), src_wp, src_nwp, ob_wp, ob_nwp, qq, ij, tt, pos, comm)
         if sh.moving_sensors:
             g = mobile.tables(self.scenarios[0], ns, max(sh.n_sensor_groups, 1), sh.max_sensor_wp)

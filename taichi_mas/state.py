@@ -17,7 +17,7 @@ from . import engine, mobile, params as I
 from .config import Scenario
 from .errors import ConfigError
 from .fields import INFO, SCRATCH, STATE, Group, Spec
-from .layouts import sensor_count, sensor_positions, sensor_stencil, sensors_move
+from .layouts import sensor_count, sensor_positions, sensors_move
 from .runtime import cache as runtime_cache, current, real_dtype
 
 
@@ -242,6 +242,6 @@ def batch_shape(scenarios: list[Scenario], chunk_rows: int) -> Shape:
     """The shape of a batch's fields (the members checked against BATCH_RULE first)."""
     check_batch(scenarios)
     base = scenarios[0]
-    on_nodes = not sensors_move(base) and bool(np.all(sensor_stencil(base, sensor_positions(base))[1] == 0.0))
+    on_nodes = not sensors_move(base) and bool(np.all(mobile.stencils(base, sensor_positions(base))[1] == 0.0))
     return replace(sized_shape(scenarios, chunk_rows, current().precision), sensors_on_nodes=on_nodes,
                    noisy=any(s.sensors.noise_std > 0 for s in scenarios))

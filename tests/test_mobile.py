@@ -17,6 +17,7 @@ from conftest import save_in_another_process
 from taichi_mas import checkpoint, config, engine, layouts, mobile, reference
 from taichi_mas.config import ConfigError
 from taichi_mas.controllers import ControllerError
+from taichi_mas.reference.network import bilinear_stencil
 from taichi_mas.simulation import Simulation
 
 PAPER = "configs/paper_icma05.toml"
@@ -69,7 +70,8 @@ def test_the_sensors_are_where_their_path_says_and_read_the_field_there(driver, 
         q = mobile.positions(sim.st)
         want = layouts.path_group_positions(sc, sim.t)
         np.testing.assert_allclose(q, want, rtol=0, atol=1e-15)
-        ij, tt = layouts.sensor_stencil(sc, q)  # the kernel's stencil by the set-up's rule
+        i0, j0, tx, ty = bilinear_stencil(sc, q)  # the kernel's stencil, by its NumPy twin
+        ij, tt = np.stack([i0, j0], 1), np.stack([tx, ty], 1)
         S = len(q)
         np.testing.assert_array_equal(sim.st.sensor_ij.to_numpy()[:S], ij)
         np.testing.assert_array_equal(sim.st.sensor_t.to_numpy()[:S], tt)

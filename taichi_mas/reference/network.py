@@ -7,15 +7,24 @@ import math
 
 import numpy as np
 
-from ..layouts import sensor_stencil
+SNAP = 1e-9  # of a spacing: a point this close to a node reads it exactly (§5)
 
 
 def bilinear_stencil(sc, q: np.ndarray) -> tuple:
     """(i0, j0, tx, ty): the base node and fractions of each point q (n, 2)
-    between the four nodes around it (§5): the set-up geometry of
-    :func:`taichi_mas.layouts.sensor_stencil`, which the engine uploads too."""
-    ij, tt = sensor_stencil(sc, q)
-    return ij[:, 0], ij[:, 1], tt[:, 0], tt[:, 1]
+    between the four nodes around it (§5), a point within SNAP of a spacing
+    of a node snapped onto it; the twin of mobile.bilinear_stencil."""
+    fx = q[:, 0] / sc.hx
+    fy = q[:, 1] / sc.hy
+    i0 = np.clip(np.floor(fx + SNAP).astype(np.int64), 0, sc.grid.nx - 2)
+    j0 = np.clip(np.floor(fy + SNAP).astype(np.int64), 0, sc.grid.ny - 2)
+    tx = np.clip(fx - i0, 0.0, 1.0)
+    ty = np.clip(fy - j0, 0.0, 1.0)
+    tx[np.abs(tx) < SNAP] = 0.0
+    ty[np.abs(ty) < SNAP] = 0.0
+    tx[np.abs(tx - 1) < SNAP] = 1.0
+    ty[np.abs(ty - 1) < SNAP] = 1.0
+    return i0.astype(np.int32), j0.astype(np.int32), tx, ty
 
 
 def read_bilinear(rho: np.ndarray, stencil: tuple) -> np.ndarray:

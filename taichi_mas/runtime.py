@@ -194,6 +194,12 @@ def init(arch: str | None = None, precision: str = "f64", seed: int = 0,
     return _current
 
 
+def cpu_threads() -> int:
+    """Taichi's CPU threads where it runs; before init, this machine's cores
+    (what Taichi takes by default)."""
+    return taichi_config().cpu_max_num_threads if _current is not None else (os.cpu_count() or 1)
+
+
 def taichi_config():
     """Taichi's running configuration (arch, threads, bounds checks): read
     through this one function, because Taichi 1.7 offers it only as a private

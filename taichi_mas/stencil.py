@@ -40,6 +40,7 @@ import weakref
 import taichi as ti
 
 from . import diffusion, engine
+from .fields import SCRATCH, Spec
 from .runtime import cache, taichi_config
 
 
@@ -293,28 +294,34 @@ class Blocking:
     """
 
     def __init__(self, st, strip_rows: int):
-        real = st.rho.dtype
-        nx, ny = st.nx, st.ny
-        self.nx = nx
+        sh = st.shape
+        self.nx = sh.nx
         self.strip = strip_rows
-        self.n_strips = math.ceil(nx / self.strip)
-        n_tasks = st.B * self.n_strips
-        self.n_tasks = n_tasks
-        self.ring = ti.field(real, shape=(1, 1, n_tasks * K_MAX * RING, ny))
-        self.halo = ti.field(real, shape=(1, 1, n_tasks * 2 * K_MAX, ny))
-        n_pts = max(st.n_sources + st.n_robots, 1)
-        self.max_entries = K_MAX * 4 * n_pts
-        n_keys = nx * K_MAX
-        self.n_keys = n_keys
-        self.e_key = ti.field(ti.i32, shape=(st.B, self.max_entries))
-        self.e_col = ti.field(ti.i32, shape=(st.B, self.max_entries))
-        self.e_val = ti.field(real, shape=(st.B, self.max_entries))
-        self.s_col = ti.field(ti.i32, shape=(st.B, self.max_entries))
-        self.s_val = ti.field(real, shape=(st.B, self.max_entries))
-        # after the sort, the entries of key (row*K_MAX + s) are
-        # s_*[key_start[b, key + 1] : key_start[b, key + 2]]
-        self.key_start = ti.field(ti.i32, shape=(st.B, n_keys + 2))
-        self.n_entries = ti.field(ti.i32, shape=(st.B,))
+        self.n_strips = math.ceil(sh.nx / self.strip)
+        self.n_tasks = sh.B * self.n_strips
+        self.max_entries = K_MAX * 4 * max(sh.n_sources + sh.n_robots, 1)
+        self.n_keys = sh.nx * K_MAX
+        types = {"real": st.rho.dtype, "i32": ti.i32}
+        for name, sp in self.specs(sh, strip_rows).items():
+            setattr(self, name, ti.field(types[sp.dtype], shape=sp.shape))
+
+    @staticmethod
+    def specs(sh, strip_rows: int) -> dict[str, Spec]:
+        """The rings and halos of the strips, and the splat table (what the
+        budget's "blocking rings" part counts)."""
+        n_tasks = sh.B * math.ceil(sh.nx / strip_rows)
+        entries = (sh.B, K_MAX * 4 * max(sh.n_sources + sh.n_robots, 1))
+        return {
+            "ring": Spec("real", (1, 1, n_tasks * K_MAX * RING, sh.ny), SCRATCH),
+            "halo": Spec("real", (1, 1, n_tasks * 2 * K_MAX, sh.ny), SCRATCH),
+            "e_key": Spec("i32", entries, SCRATCH), "e_col": Spec("i32", entries, SCRATCH),
+            "e_val": Spec("real", entries, SCRATCH), "s_col": Spec("i32", entries, SCRATCH),
+            "s_val": Spec("real", entries, SCRATCH),
+            # after the sort, the entries of key (row*K_MAX + s) are
+            # s_*[key_start[b, key + 1] : key_start[b, key + 2]]
+            "key_start": Spec("i32", (sh.B, sh.nx * K_MAX + 2), SCRATCH),
+            "n_entries": Spec("i32", (sh.B,), SCRATCH),
+        }
 
 
 @ti.func
@@ -483,11 +490,6 @@ def default_strip_rows(nx: int, n_threads: int | None = None) -> int:
     CPU threads (None: the running runtime's)."""
     n_threads = max(n_threads or taichi_config().cpu_max_num_threads, 1)
     return max(8 * K_MAX, math.ceil(nx / (4 * n_threads)))
-
-
-def ring_elements(B: int, nx: int, ny: int, strip_rows: int) -> int:
-    """Elements of a Blocking's ring and halo fields (sized as in Blocking)."""
-    return B * math.ceil(nx / strip_rows) * K_MAX * (RING + 2) * ny
 
 
 def blocking_for(st, strip_rows: int | None = None) -> Blocking:

@@ -90,9 +90,9 @@ def test_tiles_part_is_what_the_binner_allocates(model):
     assert estimate(sc, "f64", render=False).parts["tiles"] == field_bytes(bn, bn.cs)
 
 
-def test_rings_part_is_near_the_allocation():
-    # the blocking rings' strips follow Taichi's thread count, the estimate
-    # the machine's cores: within a third of each other
+def test_rings_part_is_what_the_blocking_allocates():
+    # the temporal blocking's rings, halos and splat table, counted from the
+    # specs it allocates, with the strips of Taichi's thread count
     from taichi_mas import stencil
 
     sc = config.load(PAPER, ["grid.nx=1100", "grid.ny=1000", "sensors.nx=300", "sensors.ny=300",
@@ -102,7 +102,7 @@ def test_rings_part_is_near_the_allocation():
     b = estimate(sc, "f64", render=False)
     assert sim.engine == "parallel" and sc.substeps > 1
     got_rings = field_bytes(stencil.blocking_for(sim.st))
-    assert 0.75 < b.parts["blocking rings"] / got_rings < 1.33, (b.parts["blocking rings"], got_rings)
+    assert b.parts["blocking rings"] == got_rings
 
 
 def test_a_run_that_cannot_fit_is_refused_with_need_limit_and_fix(monkeypatch):

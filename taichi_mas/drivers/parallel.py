@@ -18,12 +18,11 @@ the phases of taichi_mas.step, each a method below:
 
 from __future__ import annotations
 
-import os
-
 from .. import binning, engine, mobile, stencil
 from ..binning.binner import Binner, Candidates
 from ..controllers import Hook
-from ..fields import SCRATCH, Spec, plain_fields
+from ..fields import SCRATCH, Spec, plain_fields, spec_bytes
+from ..runtime import cpu_threads
 from ..state import n_blocks
 from ..step import WARM_STEP, At, run_step
 from .base import Driver
@@ -70,8 +69,8 @@ class ParallelDriver(Driver):
         if sh.n_sensors and sh.n_robots:  # binning.update_cells bins only then
             parts["tiles"] = Binner.bytes(sh)  # as allocated, before an update asks for longer lists
         if sh.substeps > 1 and sc.run.fuse_substeps > 1 and sh.nx * sh.ny >= stencil.MIN_BLOCK_NODES:
-            rows = stencil.default_strip_rows(sh.nx, os.cpu_count())  # where stencil.blocking_pays (on a CPU)
-            parts["blocking rings"] = stencil.ring_elements(sh.B, sh.nx, sh.ny, rows) * (4 if sh.precision == "f32" else 8)
+            rows = stencil.default_strip_rows(sh.nx, cpu_threads())  # where stencil.blocking_pays (on a CPU)
+            parts["blocking rings"] = spec_bytes(stencil.Blocking.specs(sh, rows), sh.precision)
         return parts
 
     def checkpoint_fields(self) -> dict:

@@ -8,6 +8,12 @@ import sys
 import warnings
 from pathlib import Path
 
+# Taichi prints a banner when it is first imported (below, through the
+# modules this one imports): --quiet means the command prints its result
+# only, and --version and --help print theirs alone
+if {"--quiet", "--version", "-h", "--help"} & set(sys.argv[1:]):
+    os.environ.setdefault("ENABLE_TAICHI_HEADER_PRINT", "False")
+
 from . import checkpoint as ckpt, config as cfg, runtime
 from .bench import main as bench_main
 from .budget import combine, estimate

@@ -310,18 +310,29 @@ TOP_LEVEL_NOT_KEYS = {"source_file", "overrides"}
 
 # --- loading ----------------------------------------------------------------
 
-def load(path: str | Path, overrides: typing.Sequence[str] = ()) -> Scenario:
-    """Read a TOML scenario, apply ``dotted.key=value`` overrides, validate."""
+def read_toml(path: str | Path, what: str = "the config") -> dict:
+    """The TOML file at path as data; a ConfigError in one line where it
+    cannot be read, is not UTF-8 text (as TOML must be) or is not TOML."""
     path = Path(path)
     try:
-        text = path.read_text()
+        raw = path.read_bytes()
     except OSError as e:
-        raise ConfigError(f"{path}: cannot read the config ({e.strerror})") from None
+        raise ConfigError(f"{path}: cannot read {what} ({e.strerror})") from None
     try:
-        data = tomllib.loads(text)
+        text = raw.decode("utf-8")
+    except UnicodeDecodeError as e:
+        line = raw[:e.start].count(b"\n") + 1
+        raise ConfigError(f"{path}: not UTF-8 text (byte 0x{raw[e.start]:02x} on line {line}); a TOML file must "
+                          "be UTF-8: save it as UTF-8, or replace that character") from None
+    try:
+        return tomllib.loads(text)
     except tomllib.TOMLDecodeError as e:
         raise ConfigError(f"{path}: not valid TOML: {e}") from None
-    return from_dict(data, overrides, source=str(path))
+
+
+def load(path: str | Path, overrides: typing.Sequence[str] = ()) -> Scenario:
+    """Read a TOML scenario, apply ``dotted.key=value`` overrides, validate."""
+    return from_dict(read_toml(path), overrides, source=str(Path(path)))
 
 
 def from_dict(data: dict, overrides: typing.Sequence[str] = (), source: str = "<dict>") -> Scenario:

@@ -7,6 +7,7 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
+from . import __version__
 from .configs import path as config_path
 
 
@@ -35,7 +36,9 @@ def _fast_math(p: argparse.ArgumentParser):
 
 
 def build_parser() -> argparse.ArgumentParser:
-    ap = argparse.ArgumentParser(prog="taichi-mas", description=__doc__.strip() if __doc__ else None)
+    ap = argparse.ArgumentParser(prog="taichi-mas", description="The `taichi-mas` command.")
+    ap.add_argument("--version", action="version", version=f"taichi-mas {__version__}",
+                    help="print the version and exit")
     sub = ap.add_subparsers(dest="cmd", required=True)
 
     p = sub.add_parser("run", help="run a scenario config; writes series.csv, summary.json, snapshots, animation")

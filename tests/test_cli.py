@@ -148,3 +148,26 @@ def test_fast_math_is_opt_in_and_recorded(tmp_path):
         assert json.loads((out / "summary.json").read_text())["fast_math"] is want
         assert json.loads((out / "run_info.json").read_text())["fast_math"] is want
         assert ("fast-math" in next(x for x in r.stdout.splitlines() if x.startswith("arch "))) is want
+
+
+def test_version_and_quiet_print_no_taichi_banner(tmp_path):
+    # Taichi prints "[Taichi] version ..." when it is imported; the command
+    # switches it off where its output must be its own
+    r = cli(["--version"])
+    assert r.returncode == 0 and r.stdout.strip() == "taichi-mas 0.1.0" and "[Taichi]" not in r.stdout + r.stderr
+    r = cli(["run", PAPER, *SHORT, "--out", str(tmp_path / "o")])
+    assert r.returncode == 0 and "[Taichi]" not in r.stdout + r.stderr, r.stdout + r.stderr
+    assert (tmp_path / "o" / "summary.json").exists()
+
+
+@pytest.mark.parametrize("content", [b'name = "caf\xe9"  # Latin-1\n', bytes(range(256))])
+@pytest.mark.parametrize("cmd", [["check"], ["run", "--no-render", "--out", "OUT"], ["sweep", "--out", "OUT"]])
+def test_a_config_that_is_not_utf8_text_is_refused_in_one_line(tmp_path, content, cmd):
+    path = tmp_path / "bad.toml"
+    path.write_bytes(content)
+    args = [a.replace("OUT", str(tmp_path / "out")) for a in cmd]
+    r = cli([args[0], str(path), *args[1:]])
+    err = r.stderr.strip().splitlines()
+    assert r.returncode == 2 and "Traceback" not in r.stderr and len(err) == 1, r.stderr
+    assert f"{path}: not UTF-8 text" in err[0] and "save it as UTF-8" in err[0]
+    assert not (tmp_path / "out").exists()

@@ -7,7 +7,6 @@ import difflib
 import itertools
 import json
 import math
-import tomllib
 import typing
 from dataclasses import dataclass
 from pathlib import Path
@@ -73,14 +72,7 @@ class Plan:
 
 def load_spec(path: str | Path, overrides=()) -> Plan:
     """Read a sweep spec (TOML), apply ``--set`` overrides to its base, expand."""
-    path = Path(path)
-    try:
-        data = tomllib.loads(path.read_text())
-    except OSError as e:
-        raise ConfigError(f"{path}: cannot read the sweep spec ({e.strerror})") from None
-    except tomllib.TOMLDecodeError as e:
-        raise ConfigError(f"{path}: not valid TOML: {e}") from None
-    return expand(data, overrides, source=str(path))
+    return expand(cfg.read_toml(path, "the sweep spec"), overrides, source=str(Path(path)))
 
 
 def expand(data: dict, overrides=(), source: str = "<dict>") -> Plan:

@@ -257,3 +257,16 @@ def test_check_and_sweep_refuse_a_member_that_a_run_would_refuse(tmp_path, sweep
                        capture_output=True, text=True)
     assert r.returncode == 2 and "Traceback" not in r.stderr and re.search(words, r.stderr), r.stderr
     assert not out.exists()
+
+
+def test_a_set_of_a_sweep_key_is_checked_and_takes_effect():
+    # --set sweep.* changes the sweep table itself, checked like the file's own
+    spec = "configs/sweep_showcase.toml"
+    assert len(sweep.load_spec(spec).members) == 96  # 3 gains x 4 robot counts x 8 seeds
+    plan = sweep.load_spec(spec, ["sweep.replicates.count=2", "time.T=0.1"])
+    assert len(plan.members) == 24 and {m.values["sensors.noise_seed"] for m in plan.members} == {0, 1}
+    assert all(m.scenario.time.T == 0.1 for m in plan.members)
+    with pytest.raises(ConfigError, match=r"sweep_showcase.toml --set sweep.foo=2: unknown key 'sweep.foo'"):
+        sweep.load_spec(spec, ["sweep.foo=2"])
+    with pytest.raises(ConfigError, match=r"--set sweep.replicates.count=0: sweep.replicates.count = 0 must be"):
+        sweep.load_spec(spec, ["sweep.replicates.count=0"])

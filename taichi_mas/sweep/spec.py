@@ -76,72 +76,86 @@ def load_spec(path: str | Path, overrides=()) -> Plan:
 
 
 def expand(data: dict, overrides=(), source: str = "<dict>") -> Plan:
-    """The members of a spec given as a dict (the parsed TOML)."""
-    data = dict(data)
+    """The members of a spec given as a dict (the parsed TOML). A --set of a
+    sweep.* key changes the sweep table itself (checked like the file's);
+    every other --set changes the base scenario of every member."""
+    data = cfg._deepcopy(data)
+    sweep_sets = [o for o in overrides if o.split("=", 1)[0].strip().split(".")[0] == "sweep"]
+    overrides = [o for o in overrides if o not in sweep_sets]
+    for item in sweep_sets:
+        cfg.apply_override(data, item, f"{source} --set {item}")
     sweep = data.pop("sweep", None)
-    if not sweep:
-        raise ConfigError(f"{source}: no [sweep] table; add one, e.g. "
-                          "[sweep] product = { \"control.K_c\" = [0.1, 0.5] }")
-    if not isinstance(sweep, dict):
-        raise ConfigError(f"{source}: sweep must be a table ([sweep])")
-    for k in sweep:
-        if k not in SWEEP_ENTRIES:
-            near = difflib.get_close_matches(k, SWEEP_ENTRIES, n=1, cutoff=0.5)
-            hint = f"; did you mean 'sweep.{near[0]}'?" if near else ""
-            raise ConfigError(f"{source}: unknown key 'sweep.{k}'{hint} (valid: {', '.join(SWEEP_ENTRIES)})")
-    base = cfg._deepcopy(data)
-    for item in overrides:
-        cfg.apply_override(base, item, f"{source} --set {item}")
+    try:
+        if not sweep:
+            raise ConfigError(f"{source}: no [sweep] table; add one, e.g. "
+                              "[sweep] product = { \"control.K_c\" = [0.1, 0.5] }")
+        if not isinstance(sweep, dict):
+            raise ConfigError(f"{source}: sweep must be a table ([sweep])")
+        for k in sweep:
+            if k not in SWEEP_ENTRIES:
+                near = difflib.get_close_matches(k, SWEEP_ENTRIES, n=1, cutoff=0.5)
+                hint = f"; did you mean 'sweep.{near[0]}'?" if near else ""
+                raise ConfigError(f"{source}: unknown key 'sweep.{k}'{hint} (valid: {', '.join(SWEEP_ENTRIES)})",
+                                  key=f"sweep.{k}")
+        base = cfg._deepcopy(data)
+        for item in overrides:
+            cfg.apply_override(base, item, f"{source} --set {item}")
 
-    axes: list[tuple[list[str], list[tuple]]] = []  # (keys, one tuple of values per point)
-    seen: dict[str, str] = {}
+        axes: list[tuple[list[str], list[tuple]]] = []  # (keys, one tuple of values per point)
+        seen: dict[str, str] = {}
 
-    def claim(key, where):
-        if key in seen:
-            raise ConfigError(f"{source}: {key!r} is swept twice (sweep.{seen[key]} and sweep.{where}); "
-                              "keep it in one place")
-        seen[key] = where
-        _check_key(key, base, f"{source}: sweep.{where}")
+        def claim(key, where):
+            if key in seen:
+                raise ConfigError(f"{source}: {key!r} is swept twice (sweep.{seen[key]} and sweep.{where}); "
+                                  "keep it in one place")
+            seen[key] = where
+            _check_key(key, base, f"{source}: sweep.{where}")
 
-    product = _flatten(sweep.get("product", {}), "product", source)
-    for key, vals in product.items():
-        claim(key, "product")
-        axes.append(([key], [(v,) for v in _values(vals, f"sweep.product.{key}", source)]))
-    zipped = _flatten(sweep.get("zip", {}), "zip", source)
-    if zipped:
-        lists = {}
-        for key, vals in zipped.items():
-            claim(key, "zip")
-            lists[key] = _values(vals, f"sweep.zip.{key}", source)
-        lens = {k: len(v) for k, v in lists.items()}
-        if len(set(lens.values())) > 1:
-            raise ConfigError(f"{source}: the lists of sweep.zip must have equal lengths: "
-                              + ", ".join(f"{k} has {n}" for k, n in lens.items()))
-        keys = list(lists)
-        axes.append((keys, list(zip(*lists.values()))))
-    if "replicates" in sweep:
-        rep = sweep["replicates"]
-        if not isinstance(rep, dict) or "key" not in rep or ("values" in rep) == ("count" in rep):
-            raise ConfigError(f"{source}: sweep.replicates must be {{ key = \"sensors.noise_seed\", "
-                              "values = [0, 1, 2] }} or {{ key = ..., count = 3 }}")
-        extra = set(rep) - {"key", "values", "count"}
-        if extra:
-            raise ConfigError(f"{source}: unknown key 'sweep.replicates.{sorted(extra)[0]}' "
-                              "(valid: key, values, count)")
-        key = rep["key"]
-        if not isinstance(key, str):
-            raise ConfigError(f"{source}: sweep.replicates.key must be a dotted key string, got {key!r}")
-        claim(key, "replicates")
-        if "count" in rep:
-            n = rep["count"]
-            if isinstance(n, bool) or not isinstance(n, int) or n < 1:
-                raise ConfigError(f"{source}: sweep.replicates.count = {n!r} must be an integer >= 1")
-            vals = list(range(n))
-        else:
-            vals = _values(rep["values"], "sweep.replicates.values", source)
-        axes.append(([key], [(v,) for v in vals]))
-    if not axes:
-        raise ConfigError(f"{source}: the [sweep] table sweeps nothing; give product, zip or replicates")
+        product = _flatten(sweep.get("product", {}), "product", source)
+        for key, vals in product.items():
+            claim(key, "product")
+            axes.append(([key], [(v,) for v in _values(vals, f"sweep.product.{key}", source)]))
+        zipped = _flatten(sweep.get("zip", {}), "zip", source)
+        if zipped:
+            lists = {}
+            for key, vals in zipped.items():
+                claim(key, "zip")
+                lists[key] = _values(vals, f"sweep.zip.{key}", source)
+            lens = {k: len(v) for k, v in lists.items()}
+            if len(set(lens.values())) > 1:
+                raise ConfigError(f"{source}: the lists of sweep.zip must have equal lengths: "
+                                  + ", ".join(f"{k} has {n}" for k, n in lens.items()))
+            keys = list(lists)
+            axes.append((keys, list(zip(*lists.values()))))
+        if "replicates" in sweep:
+            rep = sweep["replicates"]
+            if not isinstance(rep, dict) or "key" not in rep or ("values" in rep) == ("count" in rep):
+                raise ConfigError(f"{source}: sweep.replicates must be {{ key = \"sensors.noise_seed\", "
+                                  "values = [0, 1, 2] }} or {{ key = ..., count = 3 }}")
+            extra = set(rep) - {"key", "values", "count"}
+            if extra:
+                raise ConfigError(f"{source}: unknown key 'sweep.replicates.{sorted(extra)[0]}' "
+                                  "(valid: key, values, count)")
+            key = rep["key"]
+            if not isinstance(key, str):
+                raise ConfigError(f"{source}: sweep.replicates.key must be a dotted key string, got {key!r}")
+            claim(key, "replicates")
+            if "count" in rep:
+                n = rep["count"]
+                if isinstance(n, bool) or not isinstance(n, int) or n < 1:
+                    raise ConfigError(f"{source}: sweep.replicates.count = {n!r} must be an integer >= 1")
+                vals = list(range(n))
+            else:
+                vals = _values(rep["values"], "sweep.replicates.values", source)
+            axes.append(([key], [(v,) for v in vals]))
+        if not axes:
+            raise ConfigError(f"{source}: the [sweep] table sweeps nothing; give product, zip or replicates")
+    except ConfigError as e:  # name the --set that gave a sweep key at fault, as config.load does
+        msg, item = str(e), next((o for o in reversed(sweep_sets) if o.split("=", 1)[0].strip() in str(e)
+                                  or o.split("=", 1)[0].strip().rsplit(".", 1)[0] + " " in str(e)), None)
+        if item is None or not msg.startswith(source + ": "):
+            raise
+        raise ConfigError(f"{source} --set {item}: {msg[len(source) + 2:]}", key=e.keys) from None
 
     keys = tuple(k for ks, _ in axes for k in ks)
     points = list(itertools.product(*(pts for _, pts in axes)))

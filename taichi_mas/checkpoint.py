@@ -112,10 +112,34 @@ def save(path: Path, sim, trackers, extra: dict) -> float:
 
 # --- loading ---------------------------------------------------------------------------------
 
+def header(path: Path) -> dict | None:
+    """The header line of the checkpoint at path (its step and steps), None
+    where it cannot be read or is not a checkpoint's."""
+    try:
+        with open(path, "rb") as fh:
+            head = json.loads(fh.readline())
+    except (OSError, ValueError):
+        return None
+    return head if isinstance(head, dict) and head.get("magic") == MAGIC else None
+
+
+def refuse_unfinished(out: Path) -> None:
+    """Refuse to start a run in a folder that holds an unfinished run's
+    checkpoint, which the new run would delete: CheckpointError naming
+    --resume and --discard-checkpoint."""
+    path = path_in(out)
+    if not path.exists():
+        return
+    head = header(path)
+    at = f" (step {head['step']:,} of {head['steps']:,})" if head and "step" in head and "steps" in head else ""
+    raise CheckpointError(f"--out {out} holds an unfinished run's checkpoint{at}: go on with it "
+                          f"(taichi-mas run --resume {out}), or start again and delete it with --discard-checkpoint")
+
+
 def read(path: Path) -> dict:
     """The payload of the checkpoint at path, checked whole; CheckpointError otherwise."""
     path = Path(path)
-    fix = f"run the config again without --resume (taichi-mas run CONFIG --out {path.parent})"
+    fix = f"run the config again instead (taichi-mas run CONFIG --out {path.parent} --discard-checkpoint)"
     try:
         raw = path.read_bytes()
     except OSError as e:
@@ -148,17 +172,19 @@ def restore(sim, trackers, payload: dict) -> None:
     if ran != here:
         raise CheckpointError(f"{where}: the run ran on {ran[0]} with the {ran[1]} driver, and would go on here "
                               f"on {here[0]} with the {here[1]} driver, which rounds differently; resume it where "
-                              "it ran (the same --arch and run.engine), or run the config again without --resume")
+                              "it ran (the same --arch and run.engine), or run the config again with "
+                              "--discard-checkpoint instead of --resume")
     arrays = payload["fields"]
     sim.driver.before_restore(arrays)
     have = state_fields(sim)
     if set(have) != set(arrays):
         raise CheckpointError(f"{where}: its fields ({len(arrays)}) are not this version's state layout "
-                              f"({len(have)}); run the config again without --resume")
+                              f"({len(have)}); run the config again with --discard-checkpoint instead of --resume")
     for name, f in have.items():
         if tuple(f.shape) != arrays[name].shape:
             raise CheckpointError(f"{where}: field {name} is {arrays[name].shape} there and {tuple(f.shape)} "
-                                  "here: another state layout; run the config again without --resume")
+                                  "here: another state layout; run the config again with --discard-checkpoint "
+                                  "instead of --resume")
     for name, f in have.items():
         _write(f, arrays[name])
     sim.n, sim.parity = payload["n"], payload["parity"]

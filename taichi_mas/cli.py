@@ -119,7 +119,7 @@ def _resume(args) -> int:
     sc = scenario_from_summary({"config": payload["config"]}, Path(payload["source_file"] or path))
     if ckpt.config_digest(cfg.to_dict(sc)) != payload["config_sha256"]:
         raise ckpt.CheckpointError(f"{path}: its config does not read back the same here (another taichi-mas "
-                                   "version?); run the config again without --resume")
+                                   "version?); run the config again with --discard-checkpoint instead of --resume")
     if args.config is not None:
         mine = cfg.load(args.config, args.overrides)
         if ckpt.config_digest(cfg.to_dict(mine)) != payload["config_sha256"]:
@@ -199,7 +199,10 @@ def _dispatch(args) -> int:
             warnings.warn(f"{args.config} has a [sweep] table, which `taichi-mas run` ignores: running its base "
                           f"scenario only (`taichi-mas sweep {args.config} --out DIR` runs the members)")
         _budget([[sc]], args.precision, render=not args.no_render and sc.render.enabled, checkpoint=True)
-        out = prepare_out(args.out or Path("out") / Path(args.config).stem)
+        out = Path(args.out or Path("out") / Path(args.config).stem)
+        if not args.discard_checkpoint:
+            ckpt.refuse_unfinished(out)
+        out = prepare_out(out)
         runtime.init(args.arch, args.precision, seed=sc.run.seed, fast_math=args.fast_math)
 
         res = run_scenario(sc, out, quiet=args.quiet, render=False if args.no_render else None, checkpoint=True)

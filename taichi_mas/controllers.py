@@ -364,7 +364,7 @@ class Hook:
         except Exception as e:
             raise CheckpointError(f"the checkpoint's {self.name} does not load here ({type(e).__name__}: "
                                   f"{_one_line(e)}); is its file where it was? Else run the config again "
-                                  "without --resume") from None
+                                  "with --discard-checkpoint instead of --resume") from None
         self.obj, self.held, self.last, self.started = d["obj"], d["held"], d["last"], d["started"]
         self.updated = d["updated"]
         self.has_release = callable(getattr(self.obj, "release", None))

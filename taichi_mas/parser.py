@@ -47,6 +47,8 @@ def build_parser() -> argparse.ArgumentParser:
                    help="go on with the interrupted run whose --out was DIR, from DIR/checkpoint.pkl")
     p.add_argument("--out", default=None, help="output folder (default: out/<config file name without .toml>)")
     p.add_argument("--no-render", action="store_true", help="skip the animation")
+    p.add_argument("--discard-checkpoint", action="store_true",
+                   help="start again in an --out that holds an unfinished run's checkpoint, deleting it")
     _common(p)
     _fast_math(p)
 

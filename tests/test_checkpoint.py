@@ -14,6 +14,9 @@ from pathlib import Path
 
 import pytest
 
+from taichi_mas import checkpoint as ckpt, config
+from taichi_mas.simulation import Simulation
+
 PAPER = "configs/paper_icma05.toml"
 # long enough to interrupt (about 3 s of steps here, the parallel driver), short enough for the suite;
 # frames every 100 steps, so the GIF has frames from before and after the stop
@@ -125,3 +128,24 @@ def test_resume_with_flags_of_another_run_is_refused(checkpoint):
 
 def test_resume_without_a_checkpoint_is_refused(tmp_path):
     _refused(cli(["run", "--resume", str(tmp_path)]), "cannot read the checkpoint")
+
+
+def test_a_rerun_into_an_unfinished_runs_folder_is_refused_unless_asked(tmp_path):
+    # a run would start from step 0 and delete the checkpoint it finds: it
+    # is refused in one line naming --resume and the flag that discards it
+    out = tmp_path / "run"
+    out.mkdir()
+    sim = Simulation(config.load(PAPER, ["time.T=0.02"]))
+    sim.advance(4)
+    ckpt.save(ckpt.path_in(out), sim, [], {"config_sha256": "x"})
+    cmd = [sys.executable, "-m", "taichi_mas.cli", "run", PAPER, "--set", "time.T=0.02", "--no-render", "--quiet",
+           "--out", str(out)]
+    r = subprocess.run(cmd, capture_output=True, text=True)
+    err = r.stderr.strip().splitlines()
+    assert r.returncode == 2 and len(err) == 1 and "Traceback" not in r.stderr, r.stderr
+    assert f"--out {out} holds an unfinished run's checkpoint (step 4 of 10)" in err[0]
+    assert f"taichi-mas run --resume {out}" in err[0] and "--discard-checkpoint" in err[0]
+    assert ckpt.path_in(out).exists()
+    r = subprocess.run(cmd + ["--discard-checkpoint"], capture_output=True, text=True)
+    assert r.returncode == 0, r.stderr
+    assert not ckpt.path_in(out).exists() and (out / "summary.json").exists()

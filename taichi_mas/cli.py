@@ -158,7 +158,7 @@ def check(config: str, overrides=(), precision: str = "f64") -> str:
     if sc.sweep:
         plan = load_spec(config, overrides)  # every member built and validated
         check_members(plan)  # and what a run of each would refuse before its first step
-    check_run(sc)  # the driver's refusals and the controller, as `taichi-mas run` meets them
+    check_run(sc, whole=True)  # the driver's refusals, the controller, the initial field, as a run meets them
     bud = estimate(sc, precision, checkpoint=True).refuse_if_too_big()  # what `taichi-mas run` would need
     lines = [f"{config}: ok — {sc.grid.nx} x {sc.grid.ny} nodes, {sc.n_steps} steps of {sc.time.dt} s, "
              f"{sc.substeps} substep(s) each (stable bound: {sc.stable_substeps()}), "

@@ -20,7 +20,7 @@ import taichi as ti
 from . import drivers, engine, mobile, params as I
 from .budget import estimate
 from .config import Scenario, naming_overrides
-from .controllers import load_class
+from .controllers import build, load_class
 from .errors import ConfigError, SimulationError
 from .layouts import sensor_positions
 from .runtime import current
@@ -37,29 +37,43 @@ def load_initial_file(sc: Scenario) -> np.ndarray:
     path = Path(ini.path)
     if not path.is_absolute() and sc.source_file and not sc.source_file.startswith("<"):
         path = Path(sc.source_file).parent / path
+    where = f"{sc.source_file}: initial.path = {ini.path!r}"
     try:
-        f = np.load(path)
-    except (OSError, ValueError) as e:
-        raise ConfigError(f"{sc.source_file}: initial.path = {ini.path!r}: cannot load ({e})") from None
+        f = np.load(path, allow_pickle=False)
+    except OSError as e:
+        raise ConfigError(f"{where}: cannot read {path} ({e.strerror or e})", key="initial.path") from None
+    except ValueError:
+        raise ConfigError(f"{where}: {path} is not a NumPy .npy array (numpy.save writes one)",
+                          key="initial.path") from None
+    if not isinstance(f, np.ndarray):
+        raise ConfigError(f"{where}: {path} is an .npz archive; give one array as a .npy file (numpy.save)",
+                          key="initial.path")
     if f.shape != (nx, ny):
         raise ConfigError(f"{sc.source_file}: initial.path {ini.path!r} has shape {f.shape}; "
-                          f"it must be (grid.nx, grid.ny) = ({nx}, {ny}), index [i, j] = node (i*hx, j*hy)")
+                          f"it must be (grid.nx, grid.ny) = ({nx}, {ny}), index [i, j] = node (i*hx, j*hy)",
+                          key="initial.path")
     if not np.issubdtype(f.dtype, np.floating) and not np.issubdtype(f.dtype, np.integer):
-        raise ConfigError(f"{sc.source_file}: initial.path {ini.path!r} holds {f.dtype} values; it must hold numbers")
+        raise ConfigError(f"{sc.source_file}: initial.path {ini.path!r} holds {f.dtype} values; it must hold numbers",
+                          key="initial.path")
     if not np.all(np.isfinite(f)):
-        raise ConfigError(f"{sc.source_file}: initial.path {ini.path!r} holds NaN or inf values")
+        raise ConfigError(f"{sc.source_file}: initial.path {ini.path!r} holds NaN or inf values", key="initial.path")
     return np.ascontiguousarray(f, dtype=np.float64)
 
 
-def check_run(sc: Scenario, engine_name: str | None = None) -> str:
+def check_run(sc: Scenario, engine_name: str | None = None, whole: bool = False) -> str:
     """What a Simulation of sc refuses before its first step beyond
     config.validate (which imports no Taichi and runs no user code): the
-    driver's refusals and the loading of control.controller; each a
-    ConfigError naming the key, or the --set that gave it. Returns the driver."""
+    driver's refusals and the loading of control.controller; with whole
+    (`taichi-mas check`), also what a Simulation meets while it sets up:
+    the controller built with its control.params, and initial.path read.
+    Each a ConfigError naming the key, or the --set that gave it. Returns
+    the driver."""
     with naming_overrides(sc):
         name = drivers.choose(sc, engine_name)
         if sc.control.controller:
-            load_class(sc)
+            build(sc) if whole else load_class(sc)
+        if whole and sc.initial.type == "file":
+            load_initial_file(sc)
     return name
 
 

@@ -171,3 +171,18 @@ def test_a_config_that_is_not_utf8_text_is_refused_in_one_line(tmp_path, content
     assert r.returncode == 2 and "Traceback" not in r.stderr and len(err) == 1, r.stderr
     assert f"{path}: not UTF-8 text" in err[0] and "save it as UTF-8" in err[0]
     assert not (tmp_path / "out").exists()
+
+
+@pytest.mark.parametrize("sets,words", [
+    (["initial.type=\"file\"", "initial.path=\"nope.npy\""], "--set initial.path=\"nope.npy\": initial.path = 'nope.npy': cannot read"),
+    (["initial.type=\"file\"", "initial.path=\"paper_icma05.toml\""], "is not a NumPy .npy array"),
+    (["control.controller=\"taichi_mas.laws:PIRelease\"", "control.params.gian=2"],
+     "--set control.params.gian=2: control.params: PIRelease(**params) raised TypeError"),
+])
+def test_check_refuses_what_a_run_refuses_while_it_sets_up(sets, words):
+    # the initial field's file and the controller's params are met when a
+    # run sets up, before its first step: check meets them too
+    r = cli(["check", PAPER, *[a for s in sets for a in ("--set", s)]])
+    err = r.stderr.strip().splitlines()
+    assert r.returncode == 2 and len(err) == 1 and "Traceback" not in r.stderr, r.stderr
+    assert words in err[0], err[0]

@@ -22,10 +22,11 @@ from .spec import ROWS_BUDGET_BYTES, Member, Plan
 def check_members(plan: Plan) -> None:
     """What a Simulation of each member refuses before its first step beyond
     the config's own checks (simulation.check_run: the driver's refusals, the
-    controller's loading), named by the member, before any batch runs."""
+    controller with its params, the initial field), named by the member,
+    before any batch runs."""
     for m in plan.members:
         try:
-            check_run(m.scenario)
+            check_run(m.scenario, whole=True)
         except ConfigError as e:
             msg = str(e)
             src = plan.source

@@ -117,8 +117,9 @@ def measure_cells(n_side: int, n_robots: int, repeats: int) -> dict:
     drv.warm_up(0)  # compiles, and reads the schedule just set: an update due at every step
     q = sim.sensor_positions
     st.reading.from_numpy(np.exp(-((q[:, 0] - 0.7) ** 2 + (q[:, 1] - 0.35) ** 2) / 0.05)[None])
-    drv.update_cells(st, 0)
-    s = _best(lambda: drv.update_cells(st, 0), repeats)
+    at = drv.at_step(0, 0, 0)  # step 0, the field at parity 0, row 0
+    drv.update_cells(st, at)
+    s = _best(lambda: drv.update_cells(st, at), repeats)
     return {"row": "backend_cells", "n_sensors": len(q), "n_robots": n_robots, "s": s}
 
 

@@ -97,17 +97,18 @@ class ParallelDriver(Driver):
     def warm_up(self, parity: int) -> None:
         """The phases of a step (taichi_mas.step) at step -1: the very
         launches of advance (the field moves; the Simulation sets it up again)."""
-        run_step(self, self.sim.st, self._at(WARM_STEP, parity, 0))
+        run_step(self, self.sim.st, self.at_step(WARM_STEP, parity, 0))
 
     def advance(self, n0: int, n_steps: int, parity: int, observe_last: bool) -> None:
         st, s = self.sim.st, self.sim.shape.substeps
         for k in range(n_steps + int(observe_last)):
-            run_step(self, st, self._at(n0 + k, (parity + k * s) % 2, k), observe_only=k == n_steps)
+            run_step(self, st, self.at_step(n0 + k, (parity + k * s) % 2, k), observe_only=k == n_steps)
 
     def observe(self, n: int, parity: int) -> None:
         self.advance(n, 0, parity, True)
 
-    def _at(self, n: int, p: int, row: int) -> At:
+    def at_step(self, n: int, p: int, row: int) -> At:
+        """Where step n is: the field at parity p, its row of st.series, its time and substeps."""
         dt, s = self.sim.scenarios[0].time.dt, self.sim.shape.substeps
         return At(n=n, p=p, row=row, t=n * dt, substeps=s, dt_s=dt / s)
 

@@ -104,7 +104,7 @@ class Simulation:
         initial = {b: load_initial_file(sc) for b, sc in enumerate(self.scenarios) if sc.initial.type == "file"}
         self.reset(initial)
         self._warm_up()  # every kernel a step runs, compiled now: the first advance is as fast as the next
-        self.reset(initial)  # the warm-up's step -1 moved the field: set everything up again
+        self._restart(initial)  # the warm-up's step -1 moved the field and the ledger: start them again
 
     @property
     def st(self) -> State:
@@ -167,8 +167,15 @@ class Simulation:
             qq[:len(q)] = q
             ij[:len(q)], tt[:len(q)] = mobile.stencils(self.scenarios[0], q)
         engine.upload(st, *(t.a for t in tables.values()), src_wp, src_nwp, ob_wp, ob_nwp, qq, ij, tt, pos, comm)
+        self._restart(initial)
+
+    def _restart(self, initial: dict | None = None):
+        """What a step changes, set to t = 0: the moving sensors, the field,
+        the cells and the ledger, the controller, the counters (after reset's
+        upload, or after the warm-up, which changes nothing else)."""
+        st, sh = self.st, self.shape
         if sh.moving_sensors:
-            g = mobile.tables(self.scenarios[0], ns, max(sh.n_sensor_groups, 1), sh.max_sensor_wp)
+            g = mobile.tables(self.scenarios[0], max(sh.n_sensors, 1), max(sh.n_sensor_groups, 1), sh.max_sensor_wp)
             mobile.upload(st, g["home"], g["group"], g["wp"], g["nwp"], g["par"], g["steer"])
         none = np.zeros((1, 1))
         initial = initial or {}

@@ -79,14 +79,6 @@ def _default(f):
     return f.default_factory() if f.default is MISSING else f.default
 
 
-def _tuple_of_dataclass(t):
-    if typing.get_origin(t) is tuple:
-        args = typing.get_args(t)
-        if len(args) == 2 and args[1] is Ellipsis and is_dataclass(args[0]):
-            return args[0]
-    return None
-
-
 def _keys(cls) -> list:
     """The TOML keys of a table (Scenario.source_file is not one)."""
     return [f for f in fields(cls) if f.metadata.get("toml", True)]
@@ -112,7 +104,7 @@ def key_sections(cls=cfg.Scenario, prefix: str = "", title: str = "", doc: str =
             raise ValueError(f"{cls.__name__}.{f.name} has no meaning: declare it with _key(default, unit, doc) "
                              "in taichi_mas/config.py")
         key = f"{prefix}{f.name}"
-        inner = _tuple_of_dataclass(t)
+        inner = cfg._tuple_of_dataclass(t)
         if is_dataclass(t):
             below.append((t, f"{key}.", key, meta["doc"], False))
         elif inner is not None:

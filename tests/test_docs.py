@@ -54,7 +54,7 @@ def test_every_flag_and_key_says_what_it_is():
         hints = typing.get_type_hints(cls)
         for f in fields(cls):
             yield f"{prefix}{f.name}", f
-            typ, inner = hints[f.name], usage_doc._tuple_of_dataclass(hints[f.name])
+            typ, inner = hints[f.name], config._tuple_of_dataclass(hints[f.name])
             if is_dataclass(typ):
                 yield from walk(typ, f"{prefix}{f.name}.")
             elif inner is not None:

@@ -255,7 +255,8 @@ def test_visibility_buffer_matches_brute_force():
     assert np.array_equal(got >= 0, best >= 0)
     differ = (got != best) & (got >= 0)
     # where the ids differ, both triangles are at the same depth to the key's resolution
-    span = r.params.depth_max - r.params.depth_min
+    p = r.params[None]
+    span = p.depth_max - p.depth_min
     for y, x in zip(*np.nonzero(differ)):
         assert abs(depth_of[got[y, x]][y, x] - best_d[y, x]) < 4 * span / (1 << shading.DEPTH_BITS) + 1e-6 * span
     assert differ.mean() < 0.01

@@ -6,14 +6,15 @@ import math
 import taichi as ti
 
 from .. import fmath
-from .shading import BG, FrameParams, blend, lut_colour
+from .shading import BG, blend, lut_colour
 from .view3d import line_alpha, pack, unpack
 
 # --- the top view and the overlays ----------------------------------------------
 
 @ti.kernel
-def normalise_view(view: ti.template(), view_s: ti.template(), nvx: ti.i32, nvy: ti.i32, fp: FrameParams):
+def normalise_view(view: ti.template(), view_s: ti.template(), nvx: ti.i32, nvy: ti.i32, frame: ti.template()):
     """view_s = norm(view) per node, so the pixels interpolate s instead of taking a log each."""
+    fp = frame[None]
     for a in range(nvx):
         for b in range(nvy):
             view_s[a, b] = ti.cast(fp.norm(ti.cast(view[a, b], ti.f64)), ti.f32)
@@ -22,7 +23,7 @@ def normalise_view(view: ti.template(), view_s: ti.template(), nvx: ti.i32, nvy:
 @ti.kernel
 def shade_map(view_s: ti.template(), nvx: ti.i32, nvy: ti.i32, rpos: ti.template(), n_robots: ti.i32,
               lut: ti.template(), vor_ink: ti.types.vector(3, ti.f32), frame_ink: ti.types.vector(3, ti.f32),
-              fp: FrameParams, img: ti.template(), x0: ti.i32, x1: ti.i32, y0: ti.i32, y1: ti.i32):
+              frame: ti.template(), img: ti.template(), x0: ti.i32, x1: ti.i32, y0: ti.i32, y1: ti.i32):
     """Top view: field colour at each pixel centre, Voronoi boundaries, the colour bar, frames.
 
     World (x, y) of pixel (px, py): x = (px + 1/2 - map_x0)/map_scale, y = Ly - (py + 1/2 - map_y0)/map_scale;
@@ -31,6 +32,7 @@ def shade_map(view_s: ti.template(), nvx: ti.i32, nvy: ti.i32, rpos: ti.template
     the boundary of cell i is min over k != i of (|q-p_k|^2 - |q-p_i|^2) / (2 |p_k - p_i|),
     the distance to the bisector of i and k.
     """
+    fp = frame[None]
     for py in range(y0, y1):
         ms = fp.map_scale
         Lx, Ly = fp.lx, fp.ly
@@ -115,13 +117,14 @@ def disc_box(cxp, cyp, ext, x0, x1, y0, y1):
 
 
 @ti.kernel
-def ink_discs(discs: ti.template(), n: ti.i32, ink: ti.template(), fp: FrameParams,
+def ink_discs(discs: ti.template(), n: ti.i32, ink: ti.template(), frame: ti.template(),
               x0: ti.i32, x1: ti.i32, y0: ti.i32, y1: ti.i32):
     """Filled discs with an outline.
 
     discs[k] = (x, y [world], radius [px], outline width [px], fill colour, outline colour, layer).
     Coverage of the disc edge: clamp(R + 1/2 - d, 0, 1) (one-pixel antialiasing).
     """
+    fp = frame[None]
     for k in range(n):
         cxp, cyp = fp.map_px(discs[k, 0], discs[k, 1])
         R = ti.cast(discs[k, 2], ti.f64)
@@ -144,12 +147,13 @@ def ink_discs(discs: ti.template(), n: ti.i32, ink: ti.template(), fp: FramePara
 
 
 @ti.kernel
-def ink_rings(rings: ti.template(), n: ti.i32, ink: ti.template(), fp: FrameParams,
+def ink_rings(rings: ti.template(), n: ti.i32, ink: ti.template(), frame: ti.template(),
               x0: ti.i32, x1: ti.i32, y0: ti.i32, y1: ti.i32):
     """Circles drawn as a line, solid or dashed.
 
     rings[k] = (x, y [world], radius [px], line width [px], colour, layer, dashes around: 0 for a solid line).
     """
+    fp = frame[None]
     for k in range(n):
         cxp, cyp = fp.map_px(rings[k, 0], rings[k, 1])
         R = ti.cast(rings[k, 2], ti.f64)
@@ -173,9 +177,10 @@ def ink_rings(rings: ti.template(), n: ti.i32, ink: ti.template(), fp: FramePara
 
 
 @ti.kernel
-def ink_segments(segs: ti.template(), n: ti.i32, ink: ti.template(), fp: FrameParams,
+def ink_segments(segs: ti.template(), n: ti.i32, ink: ti.template(), frame: ti.template(),
                  x0: ti.i32, x1: ti.i32, y0: ti.i32, y1: ti.i32):
     """Line segments with round caps: segs[k] = (x0, y0, x1, y1 [world], width [px], colour, layer, dash [px])."""
+    fp = frame[None]
     for k in range(n):
         ax, ay = fp.map_px(segs[k, 0], segs[k, 1])
         bx, by = fp.map_px(segs[k, 2], segs[k, 3])

@@ -124,6 +124,8 @@ class Renderer:
         fill_rows(self.zkey, (1 << ZMAX_SHIFT) if self.key64 else NONE32)
         fill_rows(self.ztri, NONE32)
         self._labels_key = None
+        self.params = FrameParams.field(shape=())  # written by _set_params when its inputs change
+        self._params_key = None
         self.mesh_h = ti.field(ti.f32, shape=(self.mx, self.my))
         self.mesh_s = ti.field(ti.f32, shape=(self.mx, self.my, 3))
         self.mesh_n = ti.field(ti.f32, shape=(self.mx, self.my, 3))
@@ -201,7 +203,10 @@ class Renderer:
         return getattr(self, name), n
 
     def _set_params(self, lay: Layout, norm: cm.Norm) -> None:
-        """self.params, what every kernel of a frame takes, for this layout and colour range."""
+        """self.params, what every kernel of a frame reads, for this layout and colour range."""
+        key = (lay, norm, self.mesh_lines, self.ambient, self.diffuse)
+        if key == self._params_key:
+            return
         mx0, my0, s = lay.map_rect
         r, u, f = lay.camera()
         s3, ox, oy, dmin, dmax = lay.view3d
@@ -209,7 +214,7 @@ class Renderer:
         zt = [lay.z_half * float(norm(v)) for v in z_ticks(norm)][:N_Z_LEVELS]
         # mesh lines where a cell spans at least 5 pixels on screen
         lines = s3 * min(lay.Lx / (self.mx - 1), lay.Ly / (self.my - 1)) >= 5.0 and self.mesh_lines
-        self.params = FrameParams(
+        self.params[None] = FrameParams(
             map_x0=mx0, map_y0=my0, map_scale=s, lx=lay.Lx, ly=lay.Ly, voronoi_half_width=0.6 * lay.ui,
             colourbar_x0=cbx0, colourbar_x1=cbx1, colourbar_y0=cby0, colourbar_y1=cby1,
             logarithmic=int(norm.linthresh > 0), vmax=norm.vmax, linthresh=norm.linthresh, log_scale=norm.log_scale,
@@ -218,6 +223,7 @@ class Renderer:
             grid_step=grid_step(max(lay.Lx, lay.Ly)),
             z_levels=zt + [0.0] * (N_Z_LEVELS - len(zt)), n_z_levels=len(zt),
             light=lay.light(), ambient=self.ambient, diffuse=self.diffuse, mesh_lines=int(lines))
+        self._params_key = key
 
     # drawing options (tests switch them off to see bare colours)
     mesh_lines = True

@@ -14,11 +14,16 @@ N_Z_LEVELS = 8  # room for the back walls' z levels (layout.z_ticks gives 3 or 5
 
 @ti.dataclass
 class FrameParams:
-    """What the kernels of a frame read, by name (Renderer.params). Each kernel
-    takes it as an argument: a field of it would mix 4- and 8-byte members,
-    which Taichi's SPIR-V backend misplaces (fields.py). The reals are f64
-    whatever the field precision; the flags are i32, 1 or 0, because with a
-    u1 member Taichi 1.7.4 on lavapipe failed to create the kernel's pipeline."""
+    """What the kernels of a frame read, by name: one element of a 0-d field
+    (Renderer.params), written when the layout or the colour range changes,
+    and read by each kernel as ``fp = frame[None]``. Not a kernel argument:
+    Taichi packs a struct argument member by member in Python at every
+    launch, about 0.9 ms for these 40 members against 0.04 ms for a field,
+    which made a 512 x 256 frame 3.5 times slower. Every member is 8 bytes,
+    because a field mixing 4- and 8-byte members is misplaced by Taichi's
+    SPIR-V backend (fields.py): the reals are f64 whatever the field
+    precision, the flags i64, 1 or 0 (with a u1 member Taichi 1.7.4 on
+    lavapipe failed to create the kernel's pipeline)."""
 
     # the top view: world (0, Ly) at pixel (map_x0, map_y0), map_scale pixels per world unit
     map_x0: ti.f64
@@ -33,7 +38,7 @@ class FrameParams:
     colourbar_y1: ti.f64
     # the colour (and height) norm, colormap.Norm: v / vmax, or with logarithmic = 1
     # sign(v) log(1 + |v| / linthresh) log_scale; clipped to [-1, 1]
-    logarithmic: ti.i32
+    logarithmic: ti.i64
     vmax: ti.f64
     linthresh: ti.f64
     log_scale: ti.f64
@@ -54,11 +59,11 @@ class FrameParams:
     back_walls: vec2  # x of the back wall parallel to y, y of the one parallel to x (Layout.back_walls)
     grid_step: ti.f64  # [world units] of the floor's and walls' lines
     z_levels: ti.types.vector(N_Z_LEVELS, ti.f64)  # heights of the walls' level lines, the first n_z_levels
-    n_z_levels: ti.i32
+    n_z_levels: ti.i64
     light: vec3  # unit vector towards the light
     ambient: ti.f64  # Lambert: shade = ambient + diffuse max(0, n . light)
     diffuse: ti.f64
-    mesh_lines: ti.i32  # 1: the mesh's grid lines on the surface
+    mesh_lines: ti.i64  # 1: the mesh's grid lines on the surface
 
     @ti.func
     def norm(self, v):

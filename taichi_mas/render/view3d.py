@@ -5,7 +5,7 @@ backdrop, and the shaded 3D panel."""
 
 import taichi as ti
 
-from .shading import (BARY_EPS, BG, DEPTH_BITS, EDGE_GREY, FLOOR_GREY, GRID_GREY, WALL_GREY, ZMAX_SHIFT, FrameParams,
+from .shading import (BARY_EPS, BG, DEPTH_BITS, EDGE_GREY, FLOOR_GREY, GRID_GREY, WALL_GREY, ZMAX_SHIFT,
                       blend, edge_weights, lut_colour, sample, triangle_nodes)
 
 # --- the field view and the 3D view ---------------------------------------------
@@ -62,13 +62,14 @@ def unpack(v):
 
 @ti.kernel
 def mesh_nodes(view_s: ti.template(), nvx: ti.i32, nvy: ti.i32, mesh_h: ti.template(), mesh_s: ti.template(),
-               mx: ti.i32, my: ti.i32, fp: FrameParams):
+               mx: ti.i32, my: ti.i32, frame: ti.template()):
     """Height h = norm(rho) of each mesh node (bilinear in the normalised view) and its
     screen position (x, y, depth).
 
     Orthographic camera: right r, up u, forward f (away from the viewer);
     world point P = (x - cx, y - cy, zh h); screen = origin + scale (P.r, -P.u); depth = P.f.
     """
+    fp = frame[None]
     for i in range(mx):
         for j in range(my):
             fx = i * (nvx - 1.0) / (mx - 1.0)
@@ -85,8 +86,9 @@ def mesh_nodes(view_s: ti.template(), nvx: ti.i32, nvy: ti.i32, mesh_h: ti.templ
 
 
 @ti.kernel
-def mesh_normals(mesh_h: ti.template(), mesh_n: ti.template(), mx: ti.i32, my: ti.i32, fp: FrameParams):
+def mesh_normals(mesh_h: ti.template(), mesh_n: ti.template(), mx: ti.i32, my: ti.i32, frame: ti.template()):
     """Unit normals (-dz/dx, -dz/dy, 1)/|.| by central differences (one-sided at the edges)."""
+    fp = frame[None]
     for i in range(mx):
         dx = fp.lx / (mx - 1.0)
         dy = fp.ly / (my - 1.0)
@@ -104,13 +106,14 @@ def mesh_normals(mesh_h: ti.template(), mesh_n: ti.template(), mx: ti.i32, my: t
 
 @ti.kernel
 def raster_mesh(mesh_s: ti.template(), mx: ti.i32, my: ti.i32, zkey: ti.template(), ztri: ti.template(),
-                fp: FrameParams, x0: ti.i32, x1: ti.i32, y0: ti.i32, y1: ti.i32, stage: ti.template()):
+                frame: ti.template(), x0: ti.i32, x1: ti.i32, y0: ti.i32, y1: ti.i32, stage: ti.template()):
     """Per pixel of the panel [x0, x1) x [y0, y1), the nearest fragment: the
     least depth, and at equal depth the least triangle, so the result does
     not depend on thread order. stage KEY64: zkey (i64) = atomic min of
     depth << 32 | triangle id, in one pass. Where there are no 64-bit
     atomics (SPIR-V), two passes of 32-bit ones: DEPTH, zkey (i32) = the
     least depth; then TRIANGLE, ztri = the least triangle at that depth."""
+    fp = frame[None]
     for cell in range((mx - 1) * (my - 1)):
         for half in range(2):
             tri = 2 * cell + half
@@ -152,10 +155,11 @@ def grid_line_dist(w, spacing):
 
 
 @ti.kernel
-def draw_backdrop(fp: FrameParams, backdrop: ti.template(), x0: ti.i32, x1: ti.i32, y0: ti.i32, y1: ti.i32):
+def draw_backdrop(frame: ti.template(), backdrop: ti.template(), x0: ti.i32, x1: ti.i32, y0: ti.i32, y1: ti.i32):
     """The 3D panel without the surface: floor z = -zh and the two back walls, ray-cast per pixel
     (orthographic ray P0 + t f through the pixel), with grid lines, z levels and box edges.
     Drawn once per layout and colour range; the surface is drawn over it every frame."""
+    fp = frame[None]
     for py in range(y0, y1):
         r, u, f = fp.right, fp.up, fp.forward
         o3x, o3y, s3 = fp.origin_x, fp.origin_y, fp.scale
@@ -195,7 +199,7 @@ def draw_backdrop(fp: FrameParams, backdrop: ti.template(), x0: ti.i32, x1: ti.i
                         hit = True
                         best = t
                         dl = grid_line_dist(other, g)
-                        for k in range(fp.n_z_levels):
+                        for k in range(ti.cast(fp.n_z_levels, ti.i32)):
                             dl = ti.min(dl, ti.abs(q[2] - fp.z_levels[k]))
                         de = ti.min(ti.min(other, span - other), ti.min(q[2] + zh, zh - q[2]))
                         grey = blend(WALL_GREY, GRID_GREY, line_alpha(dl / px_world, 0.5))
@@ -229,12 +233,13 @@ def nearest_triangle(zkey: ti.template(), ztri: ti.template(), py, px):
 @ti.kernel
 def shade_view3d(zkey: ti.template(), ztri: ti.template(), mesh_s: ti.template(), mesh_h: ti.template(),
                  mesh_n: ti.template(),
-                 mx: ti.i32, my: ti.i32, lut: ti.template(), fp: FrameParams, backdrop: ti.template(),
+                 mx: ti.i32, my: ti.i32, lut: ti.template(), frame: ti.template(), backdrop: ti.template(),
                  img: ti.template(), x0: ti.i32, x1: ti.i32, y0: ti.i32, y1: ti.i32):
     """Colour of each pixel of the 3D panel: the surface, else the (cached) floor, walls and background.
 
     Resets the visibility buffer behind itself, so the next frame starts clean.
     """
+    fp = frame[None]
     for py in range(y0, y1):
         L = fp.light
         amb, dif = fp.ambient, fp.diffuse

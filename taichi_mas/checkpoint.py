@@ -37,10 +37,9 @@ from pathlib import Path
 
 import numpy as np
 
-from . import __version__
+from . import __version__, fields
 from .errors import CheckpointError
-from .fields import rows_from_numpy, rows_to_numpy
-from .runtime import current, llvm_backend
+from .runtime import current
 from .trackers import Tracker
 
 
@@ -70,16 +69,11 @@ def state_fields(sim) -> dict:
 
 
 def _read(f) -> np.ndarray:
-    if f.shape and len(f.shape) >= 2 and not llvm_backend():
-        return rows_to_numpy(f)  # a whole-field read-back overflows a Vulkan dispatch
-    return f.to_numpy()
+    return fields.to_numpy(f)  # past a Vulkan dispatch, in chunks
 
 
 def _write(f, a: np.ndarray) -> None:
-    if f.shape and len(f.shape) >= 2 and not llvm_backend():
-        rows_from_numpy(f, a)
-    else:
-        f.from_numpy(a)
+    fields.from_numpy(f, a)
 
 
 # --- saving ----------------------------------------------------------------------------------

@@ -30,6 +30,7 @@ from pathlib import Path
 
 import numpy as np
 
+from . import fields
 from .engine import set_own_release
 from .errors import CheckpointError, ConfigError, SimulationError
 from .layouts import sensor_positions
@@ -174,19 +175,19 @@ class Hook:
             self.updated |= due
             cells = None
             if sim.shape.gabriel:
-                member = st.member.to_numpy()[:, :S]
-                count = st.n_member.to_numpy()[:, :S]
+                member = fields.to_numpy(st.member)[:, :S]
+                count = fields.to_numpy(st.n_member)[:, :S]
                 cells = np.where(np.arange(member.shape[2])[None, None, :] < count[:, :, None], member, -1)
                 cells[~self.updated] = -1
-            labels = st.label.to_numpy()[:, :S].astype(np.int64)
+            labels = fields.to_numpy(st.label)[:, :S].astype(np.int64)
             labels[~self.updated] = -1  # the kernels' lists hold no sensor before a member's first update
             self.cells = (labels, cells)
         labels, cells = self.cells
         return Observation(
             t=n * self.dt, step=n, dt=self.dt, domain=self.domain,
             sensor_xy=self._sensors(st) if self.moving else self.sensor_xy.copy(),
-            readings=st.reading.to_numpy()[:, :S].astype(np.float64),
-            robot_xy=st.pos.to_numpy()[:, :R], robot_v=st.vel.to_numpy()[:, :R],
+            readings=fields.to_numpy(st.reading)[:, :S].astype(np.float64),
+            robot_xy=fields.to_numpy(st.pos)[:, :R], robot_v=fields.to_numpy(st.vel)[:, :R],
             labels=labels.copy(), cells=None if cells is None else cells.copy(), due=due, active=active,
             K_c=self.K_c.copy(), safe_band=self.band.copy(), sensor_steered=self.steered.copy())
 
@@ -205,8 +206,8 @@ class Hook:
         targets, rates, the sensors' targets) without calling the controller.
         Simulation.reset after the warm-up undoes what this wrote (restart)."""
         self.observation(st, -1)
-        st.centroid.from_numpy(st.centroid.to_numpy())
-        st.release.from_numpy(st.release.to_numpy())
+        fields.from_numpy(st.centroid, fields.to_numpy(st.centroid))
+        fields.from_numpy(st.release, fields.to_numpy(st.release))
         self._own_release(st, True)
         self._own_release(st, False)
         if self.steered.any():
@@ -329,13 +330,13 @@ class Hook:
         R = self.sim.shape.n_robots
         if target is not None:
             # the members not due keep their targets: read back only when there are such members
-            c = np.zeros(st.centroid.shape) if due.all() else st.centroid.to_numpy()
+            c = np.zeros(st.centroid.shape) if due.all() else fields.to_numpy(st.centroid)
             c[due, :R] = target[due]
-            st.centroid.from_numpy(c)
+            fields.from_numpy(st.centroid, c)
         if release is not None:
             u = np.zeros(st.release.shape)  # every member's rates (0 where not active); the rest is padding
             u[:, :R] = release
-            st.release.from_numpy(u)
+            fields.from_numpy(st.release, u)
             self._own_release(st, True)
         if sensors is not None:
             set_targets(st, sensors)

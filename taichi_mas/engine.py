@@ -24,7 +24,7 @@ parallel driver's guard in binning/tiles.py, which no sensor reaches).
 import numpy as np
 import taichi as ti
 
-from . import cells, diffusion, fmath, motion
+from . import cells, diffusion, fields, fmath, motion
 from . import params as I
 from .motion import vec2
 
@@ -426,12 +426,6 @@ def copy_rows(st: ti.template(), out: ti.types.ndarray(), m: ti.i32):
             out[b, k, c] = st.series[b, k, c]
 
 
-@ti.func
-def _load(f: ti.template(), a: ti.template()):
-    for idx in ti.grouped(f):
-        f[idx] = a[idx]
-
-
 @ti.kernel
 def upload(st: ti.template(), par: ti.types.ndarray(), ipar: ti.types.ndarray(),
            src: ti.types.ndarray(), src_flag: ti.types.ndarray(), ob: ti.types.ndarray(),
@@ -448,17 +442,16 @@ def upload(st: ti.template(), par: ti.types.ndarray(), ipar: ti.types.ndarray(),
     I.load(st.ob, ob, I.OBSTACLE)
     I.load(st.ob_flag, ob_flag, I.OBSTACLE_FLAG)
     I.load(st.bc, bc, I.BOUNDARY)
-    _load(st.src_wp, src_wp)
-    _load(st.src_nwp, src_nwp)
-    _load(st.ob_wp, ob_wp)
-    _load(st.ob_nwp, ob_nwp)
-    _load(st.sensor_q, sensor_q)
-    _load(st.sensor_ij, sensor_ij)
-    _load(st.sensor_t, sensor_t)
-    _load(st.pos, pos)
-    _load(st.comm_radius, comm)
-    for idx in ti.grouped(st.vel):
-        st.vel[idx] = 0.0
+    fields.load(st.src_wp, src_wp)
+    fields.load(st.src_nwp, src_nwp)
+    fields.load(st.ob_wp, ob_wp)
+    fields.load(st.ob_nwp, ob_nwp)
+    fields.load(st.sensor_q, sensor_q)
+    fields.load(st.sensor_ij, sensor_ij)
+    fields.load(st.sensor_t, sensor_t)
+    fields.load(st.pos, pos)
+    fields.load(st.comm_radius, comm)
+    fields.set_all(st.vel, 0)
     for b in range(st.B):
         st.overlap[b] = 0.0
         st.overflow[b] = 0
@@ -507,19 +500,19 @@ def copy_member_field(rho: ti.template(), b: ti.i32, p: ti.i32, out: ti.types.nd
 def init_cells(st: ti.template()):
     """Before the first control update the target is where the robot stands;
     the ledger's books are empty."""
-    for b, q in st.ledger:
-        st.ledger[b, q] = 0.0
-    for b, r in st.released:
-        st.released[b, r] = 0.0
+    fields.set_all(st.ledger, 0)
+    fields.set_all(st.released, 0)
     for b, r in ti.ndrange(st.B, st.n_robots):
         st.centroid[b, r, 0] = st.pos[b, r, 0]
         st.centroid[b, r, 1] = st.pos[b, r, 1]
         st.release[b, r] = 0.0
         st.cell_count[b, r] = 0
-    for b, s in ti.ndrange(st.B, st.n_sensors):
-        st.label[b, s] = 0
-        st.n_member[b, s] = 0
-        st.cell_members[b, s] = s
+    fields.set_all(st.label, 0)
+    fields.set_all(st.n_member, 0)
+    for c in range(ti.static(fields.threads(st.B * st.n_sensors))):
+        lo, hi = fields.chunk(c, st.B * st.n_sensors)
+        for e in range(lo, hi):
+            st.cell_members[e // st.n_sensors, e % st.n_sensors] = e % st.n_sensors
     for b in range(st.B):
         # until the first control update every sensor is listed under robot
         # 0 (so it is read) with a count of 0 (so nothing is released)

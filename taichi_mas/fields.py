@@ -19,10 +19,12 @@ in a tree of their own, so no field shares a tree with one of another size.
 import math
 from dataclasses import dataclass
 
+import numpy as np
 import taichi as ti
+from taichi.lang.util import to_numpy_type
 
 from .params import struct_type
-from .runtime import llvm_backend
+from .runtime import llvm_backend, static_loop_cap
 
 
 INFO = "info"  # set up from the configs by Simulation.reset(); no step changes it
@@ -99,32 +101,129 @@ class Group:
         self._pending = []
 
 
-# --- whole-field transfers for large 2D fields ---------------------------------------
-# Taichi's own fill / to_numpy / from_numpy launch one thread per element, in
-# a dispatch sized at compile time; Vulkan caps a dispatch at 65,535
-# workgroups, which with lavapipe's workgroups of 8 (taichi_mas/vulkan.py)
-# is 524,280 elements: a 1024 x 512 frame buffer is over it. These loop over
-# rows, one thread each, so a 16384 x 16384 image still fits.
+# --- loops past Vulkan's dispatch limit ----------------------------------------------
+# A loop whose size Taichi knows at compile time is dispatched as one thread
+# per iteration, and Vulkan caps a dispatch at 65,535 workgroups
+# (runtime.static_loop_cap: 8.4 M iterations at Taichi's workgroups of 128,
+# 524,280 at lavapipe's of 8); past it the launch fails. A loop whose bound
+# is known only at launch runs on a fixed grid of threads, each striding
+# over the iterations, at any size. Kernels keep the fixed-size loop where
+# it fits (it is faster, and on the CPU it is always taken) and past the cap
+# loop over e in range(n) with n known at launch, and element(f, e) for the index.
+
+def fits(n: int) -> bool:
+    """A loop of n iterations, its size fixed at compile time, dispatches on the running arch."""
+    return n <= static_loop_cap()
+
+
+def per_thread(n: int) -> int:
+    """Iterations a thread takes so that a loop of n fits the dispatch limit:
+    1 wherever it fits (always on the CPU). A kernel loops
+    ``for c in range(ti.static(threads(n))):`` then ``lo, hi = chunk(c, n)``
+    and ``for e in range(lo, hi):``, every size fixed at compile time."""
+    k = 1
+    while not fits(-(-n // k)):
+        k *= 2
+    return k
+
+
+def threads(n: int) -> int:
+    """Threads of a loop of n in chunks of per_thread(n)."""
+    return -(-n // per_thread(n))
+
+
+@ti.func
+def chunk(c, n: ti.template()):
+    """Iterations [lo, hi) of thread c of a loop of n in chunks of per_thread(n)."""
+    k = ti.static(per_thread(n))
+    return c * k, ti.min(c * k + k, n)
+
+
+@ti.func
+def element(f: ti.template(), e):
+    """The index (a vector) of element e of f in row-major order."""
+    idx = ti.Vector([0] * ti.static(len(f.shape)), dt=ti.i32)
+    r = e
+    for d in ti.static(range(len(f.shape) - 1, -1, -1)):
+        idx[d] = r % ti.static(f.shape[d])
+        r = r // ti.static(f.shape[d])
+    return idx
+
+
+# --- whole-field transfers at any size -------------------------------------------------
+# Taichi's own fill / to_numpy / from_numpy launch one thread per element in
+# a dispatch sized at compile time, so past the dispatch limit they fail like
+# any loop (lavapipe: a 1024 x 512 frame buffer, 2 x 262,144 sensor
+# coordinates). These run element by element in chunks of per_thread(n).
+
+FILL, OUT, IN = 0, 1, 2  # what _each does at an element
+
+
+@ti.func
+def _at(f: ti.template(), a: ti.template(), op: ti.template(), value, idx):
+    if ti.static(op == FILL):
+        f[idx] = ti.cast(value, f.dtype)
+    elif ti.static(op == OUT):
+        a[idx] = f[idx]
+    else:
+        f[idx] = a[idx]
+
+
+@ti.func
+def _each(f: ti.template(), a: ti.template(), op: ti.template(), value):
+    n = ti.static(math.prod(f.shape))
+    k = ti.static(per_thread(n))
+    if ti.static(k == 1):
+        for idx in ti.grouped(f):
+            _at(f, a, op, value, idx)
+    else:
+        for c in range(ti.static(threads(n))):
+            for e in range(c * k, ti.min(c * k + k, n)):
+                _at(f, a, op, value, element(f, e))
+
+
+@ti.func
+def load(f: ti.template(), a: ti.template()):
+    """f = a (an array of f's shape), inside a kernel."""
+    _each(f, a, IN, 0)
+
+
+@ti.func
+def set_all(f: ti.template(), value):
+    """Every element of f = value, inside a kernel."""
+    _each(f, f, FILL, value)
+
 
 @ti.kernel
-def fill_rows(f: ti.template(), value: ti.i64):
-    for i in range(f.shape[0]):
-        for j in range(f.shape[1]):
-            f[i, j] = ti.cast(value, f.dtype)
+def fill(f: ti.template(), value: ti.i64):
+    _each(f, f, FILL, value)
 
 
 @ti.kernel
-def rows_to_numpy(f: ti.template(), out: ti.types.ndarray()):
-    for i in range(f.shape[0]):
-        for j in range(f.shape[1]):
-            out[i, j] = f[i, j]
+def copy_out(f: ti.template(), out: ti.types.ndarray()):
+    """out = f, out an array of f's shape and dtype."""
+    _each(f, out, OUT, 0)
 
 
 @ti.kernel
-def rows_from_numpy(f: ti.template(), a: ti.types.ndarray()):
-    for i in range(f.shape[0]):
-        for j in range(f.shape[1]):
-            f[i, j] = a[i, j]
+def copy_in(f: ti.template(), a: ti.types.ndarray()):
+    _each(f, a, IN, 0)
+
+
+def to_numpy(f) -> np.ndarray:
+    """A scalar field's values, at any size (Taichi's own where its dispatch fits)."""
+    if fits(math.prod(f.shape)):
+        return f.to_numpy()
+    out = np.empty(f.shape, dtype=to_numpy_type(f.dtype))
+    copy_out(f, out)
+    return out
+
+
+def from_numpy(f, a: np.ndarray) -> None:
+    if fits(math.prod(f.shape)):
+        f.from_numpy(a)
+    else:
+        copy_in(f, np.ascontiguousarray(a, dtype=to_numpy_type(f.dtype)))
 
 
 def plain_fields(obj, prefix: str) -> dict:

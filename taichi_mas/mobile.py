@@ -18,7 +18,7 @@ the rule of bilinear_stencil, as at set-up.
 import numpy as np
 import taichi as ti
 
-from . import motion
+from . import fields, motion
 from .layouts import group_points, layout_positions, sensor_positions, sensors_move
 from .motion import vec2
 
@@ -69,12 +69,14 @@ def upload(st: ti.template(), home: ti.types.ndarray(), group: ti.types.ndarray(
            nwp: ti.types.ndarray(), par: ti.types.ndarray(), steer: ti.types.ndarray()):
     """The groups' tables; every moving sensor at rest, its target its start
     (the layout's sensors, group -1, never read theirs)."""
-    for s in range(st.n_sensors):
-        st.sensor_group[s] = group[s]
-        for a in ti.static(range(2)):
-            st.sensor_home[s, a] = home[s, a]
-            st.sensor_goal[s, a] = home[s, a]
-            st.sensor_v[s, a] = 0.0
+    for c in range(ti.static(fields.threads(st.n_sensors))):  # chunks past a Vulkan dispatch (fields.py)
+        lo, hi = fields.chunk(c, st.n_sensors)
+        for s in range(lo, hi):
+            st.sensor_group[s] = group[s]
+            for a in ti.static(range(2)):
+                st.sensor_home[s, a] = home[s, a]
+                st.sensor_goal[s, a] = home[s, a]
+                st.sensor_v[s, a] = 0.0
     for k, m, a in ti.ndrange(st.sensor_wp.shape[1], st.sensor_wp.shape[2], 2):
         st.sensor_wp[0, k, m, a] = wp[0, k, m, a]
     for k in range(st.sensor_wp.shape[1]):
@@ -150,40 +152,42 @@ def move(st: ti.template(), n: ti.i32, dry: ti.i32):
     one takes the robots' step (motion.saturate, motion.integrate)."""
     dt = st.par[0].dt
     t = (n + 1) * dt
-    for s in range(st.n_sensors):
-        g = st.sensor_group[s]
-        if g >= 0:
-            q = vec2(st.sensor_q[s, 0], st.sensor_q[s, 1])
-            q_new = q
-            v_new = vec2(st.sensor_v[s, 0], st.sensor_v[s, 1])
-            if st.sensor_steer[g] == 0:
-                p, _ = motion.path_state(st.sensor_wp, st.sensor_nwp, st.sensor_par[g, G_SPEED], 0, g, t)
-                start = vec2(st.sensor_wp[0, g, 0, 0], st.sensor_wp[0, g, 0, 1])
-                q_new = vec2(st.sensor_home[s, 0], st.sensor_home[s, 1]) + (p - start)
-            else:
-                goal = vec2(st.sensor_goal[s, 0], st.sensor_goal[s, 1])
-                f = motion.pd_force(q, v_new, goal, st.sensor_par[g, G_KP], st.sensor_par[g, G_KV])
-                f = motion.saturate(f, st.sensor_par[g, G_AMAX])
-                q_new, v_new = motion.integrate(q, v_new, f, dt, st.par[0].lx, st.par[0].ly)
-            if dry == 0:
-                st.sensor_v[s, 0] = v_new[0]
-                st.sensor_v[s, 1] = v_new[1]
-                if q_new[0] != q[0] or q_new[1] != q[1]:  # a sensor at rest keeps its stencil as set up
-                    st.sensor_q[s, 0] = q_new[0]
-                    st.sensor_q[s, 1] = q_new[1]
-                    stencil(st, s, q_new)
+    for c in range(ti.static(fields.threads(st.n_sensors))):  # chunks past a Vulkan dispatch (fields.py)
+        lo, hi = fields.chunk(c, st.n_sensors)
+        for s in range(lo, hi):
+            g = st.sensor_group[s]
+            if g >= 0:
+                q = vec2(st.sensor_q[s, 0], st.sensor_q[s, 1])
+                q_new = q
+                v_new = vec2(st.sensor_v[s, 0], st.sensor_v[s, 1])
+                if st.sensor_steer[g] == 0:
+                    p, _ = motion.path_state(st.sensor_wp, st.sensor_nwp, st.sensor_par[g, G_SPEED], 0, g, t)
+                    start = vec2(st.sensor_wp[0, g, 0, 0], st.sensor_wp[0, g, 0, 1])
+                    q_new = vec2(st.sensor_home[s, 0], st.sensor_home[s, 1]) + (p - start)
+                else:
+                    goal = vec2(st.sensor_goal[s, 0], st.sensor_goal[s, 1])
+                    f = motion.pd_force(q, v_new, goal, st.sensor_par[g, G_KP], st.sensor_par[g, G_KV])
+                    f = motion.saturate(f, st.sensor_par[g, G_AMAX])
+                    q_new, v_new = motion.integrate(q, v_new, f, dt, st.par[0].lx, st.par[0].ly)
+                if dry == 0:
+                    st.sensor_v[s, 0] = v_new[0]
+                    st.sensor_v[s, 1] = v_new[1]
+                    if q_new[0] != q[0] or q_new[1] != q[1]:  # a sensor at rest keeps its stencil as set up
+                        st.sensor_q[s, 0] = q_new[0]
+                        st.sensor_q[s, 1] = q_new[1]
+                        stencil(st, s, q_new)
 
 
 def set_targets(st, target: np.ndarray) -> None:
     """The steered sensors' targets, (S, 2) (the other rows are not read)."""
     full = np.zeros(st.sensor_goal.shape)
     full[:len(target)] = target
-    st.sensor_goal.from_numpy(full)
+    fields.from_numpy(st.sensor_goal, full)
 
 
 def positions(st) -> np.ndarray:
     """(S, 2) where the sensors are now."""
-    return st.sensor_q.to_numpy()[:st.n_sensors].astype(np.float64)
+    return fields.to_numpy(st.sensor_q)[:st.n_sensors].astype(np.float64)
 
 
 def steered(sc) -> np.ndarray:

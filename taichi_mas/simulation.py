@@ -17,7 +17,7 @@ from pathlib import Path
 import numpy as np
 import taichi as ti
 
-from . import drivers, engine, mobile, params as I
+from . import drivers, engine, fields, mobile, params as I
 from .budget import estimate
 from .config import Scenario, naming_overrides
 from .controllers import build, load_class
@@ -230,9 +230,9 @@ class Simulation:
 
     def set_robot_positions(self, pos: np.ndarray) -> None:
         """Place the robots, (B, n_robots, 2), e.g. for a pure Lloyd iteration."""
-        full = self.st.pos.to_numpy()
+        full = fields.to_numpy(self.st.pos)
         full[:, :self.shape.n_robots] = pos
-        self.st.pos.from_numpy(full)
+        fields.from_numpy(self.st.pos, full)
 
     def _warm_up(self):
         """Compile the kernels: the driver's (its warm-up, which may change
@@ -250,7 +250,7 @@ class Simulation:
     def _check_overflow(self):
         if not self.shape.gabriel:
             return
-        flags = self.st.overflow.to_numpy()
+        flags = fields.to_numpy(self.st.overflow)
         for b, f in enumerate(flags):
             if f:
                 sc = self.scenarios[b]
@@ -307,14 +307,14 @@ class Simulation:
 
     def robots(self) -> dict:
         n = self.shape.n_robots
-        return {"pos": self.st.pos.to_numpy()[:, :n], "vel": self.st.vel.to_numpy()[:, :n],
-                "centroid": self.st.centroid.to_numpy()[:, :n], "release": self.st.release.to_numpy()[:, :n]}
+        return {"pos": fields.to_numpy(self.st.pos)[:, :n], "vel": fields.to_numpy(self.st.vel)[:, :n],
+                "centroid": fields.to_numpy(self.st.centroid)[:, :n], "release": fields.to_numpy(self.st.release)[:, :n]}
 
     def readings(self) -> np.ndarray:
-        return self.st.reading.to_numpy()[:, :self.shape.n_sensors].astype(np.float64)
+        return fields.to_numpy(self.st.reading)[:, :self.shape.n_sensors].astype(np.float64)
 
     def labels(self) -> np.ndarray:
-        return self.st.label.to_numpy()[:, :self.shape.n_sensors]
+        return fields.to_numpy(self.st.label)[:, :self.shape.n_sensors]
 
     @property
     def t(self) -> float:

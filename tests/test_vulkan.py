@@ -9,7 +9,9 @@ Gabriel cells and sensor noise, a 256^2 grid (the parallel driver's size on
 the CPU), the paper in f32, 300^2 sensors (more than one thread could sort
 on lavapipe), 230 robots with Gabriel cells (just under the GPU driver's
 bound for lavapipe's per-thread iterations, the actuators' shares sorted by
-node), a batch of four members, tests/data/skewed.toml (Robin and Dirichlet
+node), a 2048^2 field with 1 M sensors and 64 robots (past Vulkan's
+dispatch limit on every per-node and per-sensor loop), a batch of four
+members, tests/data/skewed.toml (Robin and Dirichlet
 walls on a 37 x 23 grid, also compared with the NumPy reference), and one
 rendered frame.
 On Vulkan every case runs the GPU driver; on the CPU the fused or parallel
@@ -34,9 +36,11 @@ Bounds:
 
 import os
 import shutil
+import signal
 import struct
 import subprocess
 import sys
+import time
 from pathlib import Path
 
 import numpy as np
@@ -96,7 +100,8 @@ def test_the_lane_ran_the_gpu_driver_on_the_device(lane):
 
 
 @pytest.mark.parametrize("name", ["paper_exact", "paper_gabriel_noise", "grid_256", "batch0", "batch1", "batch2",
-                                  "batch3", "paper_f32", "sensors_300", "bound_gabriel", "moving_sensors", "skewed"])
+                                  "batch3", "paper_f32", "sensors_300", "bound_gabriel", "moving_sensors", "dispatch_2048",
+                                  "skewed"])
 def test_vulkan_agrees_with_the_cpu(lane, name):
     a, b = lane["cpu"][f"{name}/series"], lane["device"][f"{name}/series"]
     fa, fb = lane["cpu"][f"{name}/field"], lane["device"][f"{name}/field"]
@@ -163,3 +168,26 @@ def test_every_compiled_kernel_passes_spirv_val(lane, tmp_path):
         if r.returncode:
             bad.append(f"{name}: {(r.stderr or r.stdout).strip().splitlines()[0]}")
     assert not bad, f"{len(bad)} of {len(mods)} modules rejected:\n" + "\n".join(bad[:10])
+
+
+def test_an_interrupted_run_on_the_device_resumes_bit_for_bit(tmp_path):
+    # a checkpoint reads back every field, of any rank and size, on the
+    # device too (it once handed 3- and 4-D fields to a copy of 2-D rows,
+    # and every Vulkan run crashed at its first checkpoint, 60 s in)
+    env = {**os.environ, "MPLBACKEND": "Agg"}
+    run = [sys.executable, "-m", "taichi_mas.cli", "run"]
+    args = ["configs/paper_icma05.toml", "--arch", ARCH, "--no-render", "--quiet", "--set", "grid.nx=101",
+            "--set", "grid.ny=101", "--set", "time.T=3", "--set", "run.checkpoint_every=0.3"]
+    whole = subprocess.run([*run, *args, "--out", str(tmp_path / "whole")], capture_output=True, text=True, env=env)
+    assert whole.returncode == 0, whole.stderr[-2000:]
+    cut = tmp_path / "cut"
+    p = subprocess.Popen([*run, *args, "--out", str(cut)], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+                         env=env)
+    while not (cut / "checkpoint.pkl").exists() and p.poll() is None:
+        time.sleep(0.02)
+    p.send_signal(signal.SIGINT)
+    _, err = p.communicate(timeout=120)
+    assert p.returncode == 130, err[-2000:]
+    r = subprocess.run([*run, "--resume", str(cut), "--quiet"], capture_output=True, text=True, env=env)
+    assert r.returncode == 0, r.stderr[-2000:]
+    assert (cut / "series.csv").read_bytes() == (tmp_path / "whole" / "series.csv").read_bytes()

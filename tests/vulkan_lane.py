@@ -18,6 +18,7 @@ from taichi_mas import config, runtime
 from taichi_mas.simulation import Simulation
 
 PAPER = "configs/paper_icma05.toml"
+LARGE = "configs/large_4096.toml"
 SKEWED = str(Path(__file__).with_name("data") / "skewed.toml")
 CASES = {
     "paper_exact": ("f64", []),
@@ -37,6 +38,11 @@ CASES = {
     "moving_sensors": ("f64", ["time.T=1.0", "sensors.nx=8", "sensors.ny=8",
                                "sensors.groups=[{nx=1, ny=15, x_range=[0.05, 0.05], y_range=[0.05, 0.75], "
                                "waypoints=[[0.9, 0.05], [0.9, 0.2]], speed=1.2}]"]),
+    # past Vulkan's 65,535 workgroups a dispatch on every per-node and
+    # per-sensor loop (4.2 M nodes, 1 M sensors; lavapipe's workgroups of 8
+    # hold 524,280): the chunked loops of taichi_mas/fields.py, three control steps
+    "dispatch_2048": ("f64", ["grid.nx=2048", "grid.ny=2048", "robots.count=64", "sensors.stride=2",
+                              "robots.t_react=0", "control.period=0.001", "time.T=0.003"], LARGE),
     # a 37 x 23 grid, Robin walls with C1, C2 != 0, Dirichlet segments, an overdosed start
     # (tests/data/skewed.toml): also compared with the NumPy reference (tests/test_reference.py)
     "skewed": ("f64", [], SKEWED),

@@ -24,7 +24,7 @@ from pathlib import Path
 
 import numpy as np
 
-from .. import engine, mobile
+from .. import engine, fields, mobile
 from ..errors import CheckpointError, ConfigError
 from ..layouts import obstacle_positions, source_positions
 from ..trackers import Tracker
@@ -238,7 +238,7 @@ class FrameRecorder(Tracker):
         st = sim.st
         self.rnd.resample(st.rho, 0, sim.parity)
         t = sim.t
-        frame = raster.Frame(t=t, pos=st.pos.to_numpy()[0, :self.n_robots].copy(),
+        frame = raster.Frame(t=t, pos=fields.to_numpy(st.pos)[0, :self.n_robots].copy(),
                              obstacles=obstacle_positions(self.sc, t), sources=source_positions(self.sc, t),
                              step=sim.n, sensors=mobile.positions(st) if st.moving_sensors else None)
         view = self.rnd.view.to_numpy()

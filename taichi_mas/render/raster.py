@@ -45,7 +45,7 @@ from PIL import Image
 from . import colormap as cm
 from . import text as tx
 from ..boundary import segment_lines
-from ..fields import fill_rows, rows_from_numpy, rows_to_numpy
+from ..fields import copy_in, copy_out, fill
 from ..layouts import sensor_positions
 from ..runtime import cache, llvm_backend
 from .layout import Layout, grid_step, robot_radius_px, z_ticks
@@ -120,9 +120,9 @@ class Renderer:
         self.zkey = ti.field(ti.i64 if self.key64 else ti.i32, shape=(height, width))
         self.ztri = ti.field(ti.i32, shape=(1, 1) if self.key64 else (height, width))
         # the kernels that read these buffers reset them, so they are filled once
-        fill_rows(self.ink, 0)
-        fill_rows(self.zkey, (1 << ZMAX_SHIFT) if self.key64 else NONE32)
-        fill_rows(self.ztri, NONE32)
+        fill(self.ink, 0)
+        fill(self.zkey, (1 << ZMAX_SHIFT) if self.key64 else NONE32)
+        fill(self.ztri, NONE32)
         self._labels_key = None
         self.params = FrameParams.field(shape=())  # written by _set_params when its inputs change
         self._params_key = None
@@ -271,7 +271,7 @@ class Renderer:
             ink_rings(rf, nr, self.ink, self.params, rx0, rx1, ry0, ry1)
         composite(self.img, self.ink, self.pal, self.labels, W, H)
         img = np.empty((H, W), dtype=np.uint32)
-        rows_to_numpy(self.img, img)
+        copy_out(self.img, img)
         rgba = img.view(np.uint8).reshape(H, W, 4)
         im = Image.fromarray(rgba, "RGBA").convert("RGB")
         if text:
@@ -288,7 +288,7 @@ class Renderer:
             rgba = tx.label_layer(lay, scene, z_ticks(scene.norm), grid_step(max(scene.Lx, scene.Ly)))
         else:
             rgba = np.zeros((self.H, self.W, 4), dtype=np.uint8)
-        rows_from_numpy(self.labels, np.ascontiguousarray(rgba).view(np.uint32).reshape(self.H, self.W))
+        copy_in(self.labels, np.ascontiguousarray(rgba).view(np.uint32).reshape(self.H, self.W))
         self._labels_key = key
 
     _pal_dirty = True

@@ -242,79 +242,84 @@ def measure_fast_math(arch: str | None, quick: bool) -> dict:
     return r
 
 
-def run(quick: bool, arch: str | None, log=print) -> list[dict]:
-    rows = []
+def plan(quick: bool, arch: str | None) -> list[tuple[str, object]]:
+    """The matrix as (what, measure) steps, in order; measure() returns a row
+    or a list of rows and sets up the runtime it needs."""
+    steps = []
 
-    def add(r):
-        rows.append(r)
-        log(line(r))
+    def step(what, precision, measure, **kw):
+        def go():
+            _init(precision, arch, **kw)
+            return measure()
+        steps.append((what, go))
 
-    _init("f64", arch)
-    env = environment()
-
-    cpu_driver = " - Mesa's CPU Vulkan driver: a CPU's speeds, not a GPU's" if vulkan.is_lavapipe(env["device"]) else ""
-    log(f"# taichi-mas bench on {env['device']} ({env['arch']}){cpu_driver}, taichi {env['versions']['taichi']}")
-    add(measure_paper())
-    add(measure_startup(arch))
-
+    step("the paper run", "f64", measure_paper)
+    step("start-up, empty and warm cache", "f64", lambda: measure_startup(arch))
+    batch_sizes = (1, 16) if quick else (1, 16, 256, 4096)
     if on_gpu():
         # the stencil, Lloyd, control-step, fast-math and memory rows time the
         # CPU drivers' kernels, which do not run on a GPU arch; the backend
         # rows time the GPU driver on this arch and on the CPU side by side
-        log(f"# on {env['arch']}: the CPU drivers' rows are left out; see the backend rows")
-
-        for r in render_bench.measure_render():
-            add({"row": "render", **r})
-        for r in batch_bench.measure_batch((1, 16) if quick else (1, 16, 256, 4096), arch=arch):
-            add({"row": "batch", **r})
-        for r in measure_backends(arch, quick):
-            add(r)
-        add(measure_parallel_iterations())
-        for r in rows:
-            r.setdefault("arch", env["arch"])
-        return [{"row": "environment", **env}] + rows
-
+        step("the renderer", "f64", lambda: [{"row": "render", **r} for r in render_bench.measure_render()])
+        step("batches", "f64", lambda: [{"row": "batch", **r} for r in batch_bench.measure_batch(batch_sizes, arch=arch)])
+        step("the backends", "f64", lambda: measure_backends(arch, quick))
+        step("threads per loop", "f64", measure_parallel_iterations)
+        return steps
     sizes = (256, 1024) if quick else (256, 1024, 2048, 4096, 8192)
     for prec in ("f32", "f64"):
-        _init(prec, arch)
         for n in sizes:
             if prec == "f64" and (n > 4096 or quick and n < 1024):
                 continue
             for n_sub in ((1,) if quick or n < 1024 else (1, 4, 16)):
-                r = stencil_bench.measure_stencil(n, prec, n_sub, rounds=3 if quick else 9, arch=arch)
-                add({"row": "stencil", **r})
-
-    _init("f32", arch)
+                step(f"stencil {n}^2 {prec}, {n_sub} substep(s)", prec,
+                     lambda n=n, prec=prec, n_sub=n_sub: {"row": "stencil", **stencil_bench.measure_stencil(
+                         n, prec, n_sub, rounds=3 if quick else 9, arch=arch)})
     side = 512 if quick else 2048
     # quick: the two ends of its range (each robot count is a new State, whose
     # kernels compile anew: about 5 s each with an empty cache)
     for n_r in ((4, 1024) if quick else (4, 64, 1024, 16384)):
-        add({"row": "lloyd", **lloyd_bench.measure_lloyd(side, n_r, "f32", arch=arch)})
+        step(f"Lloyd step, {n_r} robots", "f32",
+             lambda n_r=n_r: {"row": "lloyd", **lloyd_bench.measure_lloyd(side, n_r, "f32", arch=arch)})
     if not quick:
-        _init("f32", arch)
-        add(measure_control_step(fuse_substeps=1))
-        add(measure_control_step(fuse_substeps=8))
-
-    _init("f64", arch)
-    for r in render_bench.measure_render():
-        add({"row": "render", **r})
-
-    _init("f64", arch)
-    for r in batch_bench.measure_batch((1, 16) if quick else (1, 16, 256, 4096), arch=arch):
-        add({"row": "batch", **r})
-    _init("f64", arch)
-    for r in measure_controller(quick):
-        add(r)
-    _init("f32", arch)
-    add(measure_moving_sensors(quick))
-    _init("f64", arch)
-    add(measure_fast_math(arch, quick))
-    for r in measure_backends(arch, quick):
-        add(r)
-    add(measure_parallel_iterations())
+        for fuse in (1, 8):
+            step(f"control step of large_4096, {fuse} substep(s) a pass", "f32",
+                 lambda fuse=fuse: measure_control_step(fuse_substeps=fuse))
+    step("the renderer", "f64", lambda: [{"row": "render", **r} for r in render_bench.measure_render()])
+    step("batches", "f64", lambda: [{"row": "batch", **r} for r in batch_bench.measure_batch(batch_sizes, arch=arch)])
+    step("a Python controller", "f64", lambda: measure_controller(quick))
+    step("moving sensors", "f32", lambda: measure_moving_sensors(quick))
+    step("fast math off and on", "f64", lambda: measure_fast_math(arch, quick))
+    step("the backends", "f64", lambda: measure_backends(arch, quick))
+    step("threads per loop", "f64", measure_parallel_iterations)
     if arch in (None, "cpu"):
-        for r in memory_bench.measure_all((31, 2048) if quick else (31, 2048, 8192)):
-            add({"row": "memory", **r})
+        step("memory", "f64", lambda: [{"row": "memory", **r} for r in memory_bench.measure_all(
+            (31, 2048) if quick else (31, 2048, 8192))])
+    return steps
+
+
+def run(quick: bool, arch: str | None, log=print, progress=None) -> list[dict]:
+    """Every step of plan(); each row to log as it is measured, and before
+    each step a progress line (its number of all, what, time so far) to
+    progress (default: stderr, where it does not mix with the rows)."""
+    if progress is None:
+        def progress(text):
+            print(text, file=sys.stderr, flush=True)
+    _init("f64", arch)
+    env = environment()
+    cpu_driver = " - Mesa's CPU Vulkan driver: a CPU's speeds, not a GPU's" if vulkan.is_lavapipe(env["device"]) else ""
+    log(f"# taichi-mas bench on {env['device']} ({env['arch']}){cpu_driver}, taichi {env['versions']['taichi']}")
+    if on_gpu():
+        log(f"# on {env['arch']}: the CPU drivers' rows are left out; see the backend rows")
+    steps = plan(quick, arch)
+    rows = []
+    t0 = time.perf_counter()
+    for k, (what, measure) in enumerate(steps):
+        progress(f"bench: step {k + 1} of {len(steps)}, {what} ({time.perf_counter() - t0:.0f} s so far)")
+        got = measure()
+        for r in got if isinstance(got, list) else [got]:
+            rows.append(r)
+            log(line(r))
+    progress(f"bench: {len(steps)} steps done in {time.perf_counter() - t0:.0f} s")
     for r in rows:
         r.setdefault("arch", env["arch"])
     return [{"row": "environment", **env}] + rows
@@ -395,7 +400,7 @@ def line(r: dict) -> str:
 
 
 def main(quick: bool = False, out: Path = Path("benchmarks/results.json"), arch: str | None = None) -> int:
-    rows = run(quick, arch)
+    rows = run(quick, arch, log=lambda text: print(text, flush=True))
     out = Path(out)
     out.parent.mkdir(parents=True, exist_ok=True)
     out.write_text(json.dumps(rows, indent=2) + "\n")

@@ -13,6 +13,7 @@ import math
 import re
 import tomllib
 import typing
+import warnings
 from dataclasses import dataclass, field, fields, is_dataclass, replace
 from pathlib import Path
 from typing import Any
@@ -110,7 +111,8 @@ class Source:
     decay: float = _key(1.0, "1/s", 'decay rate of profile "exp"')
     t_on: float = _key(0.0, "s", "the source is on for t_on <= t < t_off")
     t_off: float = _key(INF, "s", "end of the source (inf: never)")
-    position: tuple[float, float] = _key((0.5, 0.5), "length", "where it is at t = 0; the first point of its path")
+    position: tuple[float, float] = _key((), "length", "[x, y] where it is at t = 0, the first point of its path; "
+                                                      "required")
     waypoints: tuple[tuple[float, float], ...] = _key((), "length", "further points it visits in order, resting at "
                                                                     "the last")
     speed: float = _key(0.0, "length/s", "speed along the waypoints")
@@ -343,7 +345,33 @@ def from_dict(data: dict, overrides: typing.Sequence[str] = (), source: str = "<
     sc = replace(sc, source_file=source, overrides=tuple(overrides))
     with naming_overrides(sc):
         validate(sc)
+    for message in no_effect(sc):
+        warnings.warn(message, ConfigWarning, stacklevel=2)
     return sc
+
+
+class ConfigWarning(UserWarning):
+    """A key that is set but has no effect, given the keys beside it."""
+
+
+def no_effect(sc: Scenario) -> list[str]:
+    """What sc sets away from its default that changes nothing: the keys of
+    another initial.type, the decay of a source that does not decay."""
+    s = sc.source_file or "<config>"
+    out = []
+    ini, default = sc.initial, Initial()
+    if ini.type != "file" and ini.path != default.path:
+        out.append(f"{s}: initial.path = {ini.path!r} has no effect: it is read when initial.type = 'file' "
+                   f"(here {ini.type!r})")
+    if ini.type != "gaussian":
+        for name in ("amplitude", "center", "sigma"):
+            if getattr(ini, name) != getattr(default, name):
+                out.append(f"{s}: initial.{name} has no effect: it shapes initial.type = 'gaussian' (here {ini.type!r})")
+    for i, src in enumerate(sc.sources):
+        if src.profile != "exp" and src.decay != Source().decay:
+            out.append(f"{s}: sources.{i}.decay has no effect: it is the rate of profile = 'exp' "
+                       f"(here {src.profile!r})")
+    return out
 
 
 @contextlib.contextmanager
@@ -767,6 +795,9 @@ def validate(sc: Scenario) -> None:
         if not src.t_off > src.t_on:
             raise ConfigError(f"{s}: {k}: t_off = {src.t_off} must be after t_on = {src.t_on}",
                               key=(f"{k}.t_on", f"{k}.t_off"))
+        if len(src.position) != 2:
+            raise ConfigError(f"{s}: {k}.position is required: [x, y], where the source is at t = 0"
+                              + (f" (got {list(src.position)})" if src.position else ""), key=f"{k}.position")
         _inside(s, f"{k}.position", src.position, sc)
         for j, w in enumerate(src.waypoints):
             _inside(s, f"{k}.waypoints[{j}]", w, sc)
@@ -889,5 +920,5 @@ def to_dict(sc: Scenario) -> dict:
     return conv(sc)
 
 
-__all__ = ["Scenario", "ConfigError", "load", "from_dict", "validate", "to_dict", "apply_override", "naming_overrides",
+__all__ = ["Scenario", "ConfigError", "ConfigWarning", "no_effect", "load", "from_dict", "validate", "to_dict", "apply_override", "naming_overrides",
            "schema_type"]

@@ -94,11 +94,15 @@ def summarize(rows: np.ndarray, sc) -> dict:
     out["K_c"] = sc.control.K_c
     if sc.voronoi.model == "gabriel":
         out["max_overlap_fraction"] = float(rows[:, engine.C_OVERLAP].max())
-    # recovery: the first time after the safe share's lowest point at which
-    # 90 % of the sensors are safe again (None if never)
+    # recovery (docs/model.md §10): the first time after the safe share's
+    # lowest point at which 90 % of the sensors are safe again; 0 where it
+    # never fell below 90 % (nothing to recover from), None if it never recovers
     k_low = int(np.argmin(safe))
     hit = np.nonzero(safe[k_low:] >= 0.9)[0]
-    out["t_safe_90"] = float(t[k_low + hit[0]]) if len(hit) else None
+    if safe[k_low] >= 0.9:
+        out["t_safe_90"] = 0.0
+    else:
+        out["t_safe_90"] = float(t[k_low + hit[0]]) if len(hit) else None
     out["min_safe_fraction"] = float(safe[k_low])
     out["t_min_safe"] = float(t[k_low])
     return out

@@ -75,7 +75,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--out", required=True, help="folder for sensor_sum.png, safe.png, compare.md, compare.json")
 
     p = sub.add_parser("bench", help="performance matrix against NumPy/SciPy baselines (JSON + table)")
-    p.add_argument("--quick", action="store_true", help="small matrix, under a minute")
+    p.add_argument("--quick", action="store_true",
+                   help="a smaller matrix: two stencil sizes, two robot counts, two batch sizes, fewer repeats")
     p.add_argument("--out", default=None,
                    help="JSON file (default benchmarks/results.json; with --quick benchmarks/quick.json)")
     p.add_argument("--arch", choices=("cpu", "gpu", "cuda", "vulkan"), default=None,

@@ -186,3 +186,45 @@ def test_check_refuses_what_a_run_refuses_while_it_sets_up(sets, words):
     err = r.stderr.strip().splitlines()
     assert r.returncode == 2 and len(err) == 1 and "Traceback" not in r.stderr, r.stderr
     assert words in err[0], err[0]
+
+
+def test_bench_says_which_step_of_how_many_before_each(monkeypatch):
+    from taichi_mas import bench
+
+    rows = [{"row": "startup", "cold_s": 2.0, "warm_s": 1.0}, [{"row": "startup", "cold_s": 3.0, "warm_s": 1.5}] * 2]
+    monkeypatch.setattr(bench, "plan", lambda quick, arch: [("start-up", lambda: rows[0]), ("two more", lambda: rows[1])])
+    seen = []
+    got = bench.run(True, None, log=lambda text: seen.append(("row", text)),
+                    progress=lambda text: seen.append(("progress", text)))
+    assert [r["row"] for r in got] == ["environment", "startup", "startup", "startup"]
+    kinds = [k for k, _ in seen]
+    assert kinds == ["row", "progress", "row", "progress", "row", "row", "progress"]  # the header, then each step
+    assert seen[1][1].startswith("bench: step 1 of 2, start-up (") and seen[3][1].startswith("bench: step 2 of 2, two more")
+    assert seen[-1][1].startswith("bench: 2 steps done in ")
+
+
+def test_the_quick_bench_plan_is_the_matrix_it_measures():
+    from taichi_mas import bench
+
+    whats = [w for w, _ in bench.plan(True, None)]
+    assert len(whats) == len(set(whats))  # every step says what it measures, once
+    assert len(bench.plan(False, None)) > len(whats)
+
+
+def test_no_help_text_promises_a_time():
+    # what a command takes depends on the machine: its help says what it does instead
+    import argparse
+    import re
+
+    from taichi_mas.parser import build_parser
+
+    def texts(p):
+        for a in p._actions:
+            yield a.help or ""
+            if isinstance(a, argparse._SubParsersAction):
+                yield from (c.help or "" for c in a._choices_actions)
+                for sub in a.choices.values():
+                    yield from texts(sub)
+
+    found = [t for t in texts(build_parser()) if re.search(r"\b(second|minute|hour)s?\b|\bunder a\b", t)]
+    assert not found, found

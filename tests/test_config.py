@@ -40,6 +40,7 @@ def test_field_only_config_is_valid(tmp_path):
     ("[robots]\npositions = [[0.5, 1.5]]\n", "robots.positions[0] (robot 1) = (0.5, 1.5) lies outside the domain"),
     ("[[sources]]\nposition = [2.0, 0.5]\n", "sources.0.position = (2.0, 0.5) lies outside the domain"),
     ("[[sources]]\nstrenght = 1.0\n", "did you mean 'sources.0.strength'?"),
+    ("[[sources]]\nstrength = 1.0\n", "sources.0.position is required: [x, y]"),
     ("[boundary.x0]\ntype = 'neumann'\n", "boundary.x0.type = 'neumann' is not one of 'dirichlet', 'robin'"),
     ("[time]\nsubsteps = 1\n[grid]\nnx = 301\nny = 301\n", "time.substeps = 1 is unstable"),
     ("[[obstacles]]\nspeed = 0.3\n", "obstacles.0.waypoints needs at least one point"),
@@ -80,8 +81,11 @@ def test_overrides_are_typed_and_checked():
     with pytest.raises(ConfigError, match="there is no entry 3 in sources"):
         config.load(PAPER, ["sources.3.strength=1"])
     # one entry of a list of tables, replaced or appended, checked against its table
-    sc = config.load(PAPER, ["sources.0={strength=2.0}", "sources.1={strength=1.0, position=[0.2, 0.3]}"])
+    sc = config.load(PAPER, ["sources.0={strength=2.0, position=[0.5, 0.5]}",
+                             "sources.1={strength=1.0, position=[0.2, 0.3]}"])
     assert [s.strength for s in sc.sources] == [2.0, 1.0] and sc.sources[1].position == (0.2, 0.3)
+    with pytest.raises(ConfigError, match=r"--set sources.0=\{strength=2.0\}: sources.0.position is required"):
+        config.load(PAPER, ["sources.0={strength=2.0}"])  # a replaced table keeps nothing of the old one
     sc = config.load(PAPER, ["robots.positions.0=[0.1, 0.2]"])  # an entry of a plain list too
     assert sc.robot_positions[0] == (0.1, 0.2) and sc.n_robots == 4
     with pytest.raises(ConfigError, match=r"robots.positions.0 must have 2 entries, got 1"):
@@ -225,3 +229,22 @@ def test_set_of_a_missing_entry_says_how_many_there_are(item, says):
     with pytest.raises(ConfigError) as e:
         config.load(PAPER, [item])
     assert says in str(e.value)
+
+
+@pytest.mark.parametrize("sets,needle", [
+    (["initial.path=\"nope.npy\""], "initial.path = 'nope.npy' has no effect: it is read when initial.type = 'file'"),
+    (["initial.sigma=0.1"], "initial.sigma has no effect: it shapes initial.type = 'gaussian'"),
+    (["sources.0.profile=\"constant\"", "sources.0.decay=3.0"], "sources.0.decay has no effect: it is the rate of profile = 'exp'"),
+])
+def test_a_key_without_effect_is_a_warning(sets, needle):
+    with pytest.warns(config.ConfigWarning, match=needle.replace("(", r"\(").replace(")", r"\)")):
+        config.load("configs/paper_icma05.toml", sets)
+
+
+def test_a_key_with_effect_is_no_warning():
+    import warnings
+
+    with warnings.catch_warnings():
+        warnings.simplefilter("error", config.ConfigWarning)
+        config.load("configs/paper_icma05.toml", ["initial.type=\"gaussian\"", "initial.sigma=0.1"])
+        config.load("configs/paper_icma05.toml")

@@ -21,7 +21,7 @@ def scenario(**tables):
             d[k] = {**d[k], **v}
         else:
             d[k] = v
-    d.setdefault("sources", [{"strength": 0.0}, {"strength": 0.0}])
+    d.setdefault("sources", [{"strength": 0.0, "position": [0.5, 0.5]}, {"strength": 0.0, "position": [0.5, 0.5]}])
     return config.from_dict(d)
 
 
@@ -70,7 +70,7 @@ def test_paper_source_mass_matches_integral():
     # decreasing A overshoots the integral by between 0 and dt * (A(0) - A(t)).
     A0 = 20 / 900
     sc = scenario(sources=[{"strength": A0, "profile": "exp", "decay": 1.0, "position": [0.75, 0.35]},
-                           {"strength": 0.0}])
+                           {"strength": 0.0, "position": [0.5, 0.5]}])
     sim = Simulation(sc).run()
     t = sim.series()[:, 0]
     m = mass_series(sim)
@@ -88,7 +88,7 @@ def test_source_window_and_moving_source():
     # an on/off window: mass only grows during [t_on, t_off), by A*(t_off - t_on)
     sc = scenario(sources=[{"strength": 0.01, "t_on": 0.2, "t_off": 0.6, "position": [0.2, 0.2],
                             "waypoints": [[0.8, 0.8]], "speed": 1.0},
-                           {"strength": 0.0}])
+                           {"strength": 0.0, "position": [0.5, 0.5]}])
     sim = Simulation(sc).run()
     m = mass_series(sim)
     assert abs(m[-1] - 0.01 * 0.4) < 1e-14
@@ -202,7 +202,7 @@ def twin(ref, sc, n):
 
 def test_identical_runs_bitwise_identical():
     sc = scenario(initial={"type": "gaussian"}, sources=[{"strength": 0.01, "position": [0.3, 0.3]},
-                                                          {"strength": 0.0}])
+                                                          {"strength": 0.0, "position": [0.5, 0.5]}])
     a = Simulation(sc).run().series()
     b = Simulation(sc).run().series()
     assert np.array_equal(a, b)
@@ -210,7 +210,7 @@ def test_identical_runs_bitwise_identical():
 
 def test_fused_and_parallel_drivers_agree():
     sc = scenario(initial={"type": "gaussian"}, boundary={"x0": {"type": "dirichlet", "C": 0.1}},
-                  sources=[{"strength": 0.01, "position": [0.3, 0.3]}, {"strength": 0.0}])
+                  sources=[{"strength": 0.01, "position": [0.3, 0.3]}, {"strength": 0.0, "position": [0.5, 0.5]}])
     a = Simulation(sc, engine_name="fused").run()
     b = Simulation(sc, engine_name="parallel").run()
     assert np.max(np.abs(a.field() - b.field())) < 1e-15

@@ -230,3 +230,18 @@ def test_summary_and_one_line_report_the_ledger(tmp_path):
     assert len(line) == 1 and "boundary" in line[0] and "residual" in line[0]
     header = (tmp_path / "o" / "series.csv").read_text().splitlines()[0].split(",")
     assert {"source_in", "released", "boundary_out", "overdose_fraction", "released_1"} <= set(header)
+
+
+@pytest.mark.parametrize("safe,want", [
+    ([1.0, 0.99, 0.995, 0.991], 0.0),  # never below 90 %: nothing to recover from (its lowest point, t = 0.1, was 0.1 before)
+    ([1.0, 0.5, 0.7, 0.95, 0.8], 0.3),  # back to 90 % at t = 0.3 after the lowest point at t = 0.1
+    ([1.0, 0.8, 0.6, 0.7], None),  # never back
+])
+def test_t_safe_90_is_the_time_back_to_90_percent_safe(safe, want):
+    sc = config.load("configs/paper_icma05.toml", ["render.enabled=false"])
+    rows = np.zeros((len(safe), engine.N_BASE + engine.N_PER_ROBOT * sc.n_robots))
+    rows[:, engine.C_T] = 0.1 * np.arange(len(safe))
+    rows[:, engine.C_SUM] = 1.0
+    rows[:, engine.C_SAFE] = safe
+    got = metrics.summarize(rows, sc)["t_safe_90"]
+    assert got == (None if want is None else pytest.approx(want))

@@ -93,7 +93,7 @@ def batch(tmp_path):
                 {"strength": 0.04, "profile": "exp", "decay": 5.0, "position": [0.5, 0.5],
                  "waypoints": [[0.1, 0.5]], "speed": 2.0},
                 {"strength": 0.01, "t_on": 0.003, "t_off": 0.0111, "position": [0.33, 0.77]},
-                {"strength": 0.0}])
+                {"strength": 0.0, "position": [0.5, 0.5]}])
     return [a, b]
 
 

@@ -26,14 +26,14 @@ COLUMNS = (
     ("peak sensor sum", lambda s: s["peak_sensor_sum"], "{:.3f}"),
     ("safe share at the end", lambda s: s["final_safe_fraction"], "{:.1%}"),
     ("overdosed share at the end", lambda s: s["final_overdose_fraction"], "{:.1%}"),
-    ("first t with 90 % safe [s]", lambda s: s["t_safe_90"], "{:.3f}"),
+    ("back to 90 % safe at [s] (t_safe_90)", lambda s: s["t_safe_90"], "{:.3f}"),
     ("neutraliser released", lambda s: s["ledger"]["released"], "{:.5f}"),
     ("pollutant released by the sources", lambda s: s["ledger"]["source_in"], "{:.5f}"),
 )
 
 
 def _cell(v, fmt: str) -> str:
-    return "never" if v is None else fmt.format(v)  # t_safe_90 of a run that never reached 90 %
+    return "never" if v is None else fmt.format(v)  # t_safe_90 of a run that never recovered 90 %
 
 
 def law_of(summary: dict) -> str:

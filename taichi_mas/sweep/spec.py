@@ -31,7 +31,7 @@ METRICS = (
 )
 LABELS = {
     "final_over_peak": "final / peak sum of readings",
-    "t_safe_90": "time to 90 % safe again [s]",
+    "t_safe_90": "time to 90 % safe again after the lowest point [s] (0: never below 90 %)",
     "robots.count": "robots",
     "control.K_c": "K_c",
 }

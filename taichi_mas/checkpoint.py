@@ -37,13 +37,14 @@ from pathlib import Path
 
 import numpy as np
 
-from . import __version__, fields
+from . import __version__, fields, interrupt
 from .errors import CheckpointError
 from .runtime import current
 from .trackers import Tracker
 
 
-FORMAT = 2  # the layout of the payload; a change refuses older checkpoints
+FORMAT = 3  # the layout of the payload; a change refuses older checkpoints (3: a file controller's
+# module is named by its source's hash, controllers.load_class)
 NAME = "checkpoint.pkl"
 MAGIC = "taichi-mas checkpoint"
 
@@ -200,7 +201,7 @@ class Interrupted(Exception):
     def __init__(self, signum: int, path: Path, n: int, n_total: int, t: float):
         self.signum, self.path, self.n, self.n_total, self.t = signum, path, n, n_total, t
         super().__init__(f"interrupted ({signal.Signals(signum).name}) at step {n:,} of {n_total:,} "
-                         f"(t = {t:g} s); saved {path}; resume with: taichi-mas run --resume {path.parent}")
+                         f"(t = {t:g} s); saved {path}; resume with: taichi-mas run --resume {path.parent.resolve()}")
 
 
 class Checkpointer(Tracker):
@@ -225,12 +226,14 @@ class Checkpointer(Tracker):
         self.saves = []  # seconds each save took
         self._last = None
         self._old = {}
+        self._saved_n = 0  # the step of the last save
 
     def stops(self, n_total: int):
         k = max(1, n_total // self.n_updates)
         return range(k, n_total + 1, k)
 
     def initialize(self, sim) -> None:
+        interrupt.check()  # one that came during the set-up: nothing to save yet
         self._last = self.clock()
         for s in (signal.SIGINT, signal.SIGTERM):
             try:
@@ -241,7 +244,8 @@ class Checkpointer(Tracker):
     def _on_signal(self, signum, frame) -> None:
         if self.signum:  # a second one: stop at once, saving nothing more
             self._restore_handlers()
-            raise KeyboardInterrupt
+            raise KeyboardInterrupt(f"interrupted again ({signal.Signals(signum).name}): stopped at once; "
+                                    + self.what_is_saved())
         self.signum = signum
 
     def _restore_handlers(self) -> None:
@@ -273,10 +277,18 @@ class Checkpointer(Tracker):
         self.path.parent.mkdir(parents=True, exist_ok=True)
         try:
             self.saves.append(save(self.path, sim, self.trackers, self.extra))
+            self._saved_n = sim.n
         except BaseException:
             self.path.with_name(self.path.name + ".tmp").unlink(missing_ok=True)
             raise
         self._last = self.clock()
+
+    def what_is_saved(self) -> str:
+        """The checkpoint left on disk, in words, with the command that goes on from it."""
+        if not self.saves or not self.path.exists():
+            return "nothing was saved"
+        return (f"{self.path} holds the run at step {self._saved_n:,} "
+                f"(resume with: taichi-mas run --resume {self.path.parent.resolve()})")
 
     def release(self) -> None:
         """Give SIGINT and SIGTERM back to whoever had them."""

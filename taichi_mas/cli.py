@@ -14,10 +14,11 @@ from pathlib import Path
 if {"--quiet", "--version", "-h", "--help"} & set(sys.argv[1:]):
     os.environ.setdefault("ENABLE_TAICHI_HEADER_PRINT", "False")
 
-from . import checkpoint as ckpt, config as cfg, runtime
+from . import checkpoint as ckpt, config as cfg, interrupt, runtime
 from .bench import main as bench_main
 from .budget import combine, estimate
 from .checkpoint import Interrupted
+from .controllers import use_kept_source
 from .errors import CheckpointError, SimulationError
 from .parser import PAPER_CONFIG, build_parser
 from .paper import calibrate, check_paper_config, reproduce, variants
@@ -94,9 +95,9 @@ def _main(argv=None) -> int:
     except (runtime.ArchError, OutputError) as e:
         print(f"error: {e}", file=sys.stderr)
         return 2
-    except KeyboardInterrupt:
-        print("interrupted", file=sys.stderr)
-        return 130
+    except KeyboardInterrupt as e:  # what was saved, if anything, is in the message of whoever knew
+        print(str(e) or f"interrupted ({interrupt.name()}); nothing was saved", file=sys.stderr)
+        return interrupt.exit_code()
     except Exception as e:  # the run's own errors carry their fix; show them plainly
         if isinstance(e, Interrupted):  # saved; the message names the command that goes on
             print(str(e), file=sys.stderr)
@@ -115,6 +116,7 @@ def _resume(args) -> int:
     d = Path(args.resume)
     path = ckpt.path_in(d)
     payload = ckpt.read(path)
+    use_kept_source(d)  # the controller file the run used, from its folder
     payload["path"] = str(path)
     sc = scenario_from_summary({"config": payload["config"]}, Path(payload["source_file"] or path))
     if ckpt.config_digest(cfg.to_dict(sc)) != payload["config_sha256"]:
@@ -183,6 +185,7 @@ def _budget(batches, precision: str, render: bool, checkpoint: bool = False) -> 
 
 
 def _dispatch(args) -> int:
+    interrupt.check()  # a signal during the imports, even one that Taichi swallowed
     if args.cmd == "check":
         print(check(args.config, args.overrides, args.precision))
         return 0

@@ -23,6 +23,7 @@ from __future__ import annotations
 import hashlib
 import importlib
 import importlib.util
+import json
 import pickle
 import sys
 from dataclasses import dataclass
@@ -70,23 +71,81 @@ def _config_dir(sc) -> Path:
     return Path(src).parent if src and not src.startswith("<") else Path.cwd()
 
 
+def _is_file(mod_name: str) -> bool:
+    return mod_name.endswith(".py") or "/" in mod_name or "\\" in mod_name
+
+
+def _where(sc) -> str:
+    return f"{sc.source_file or '<config>'}: control.controller = {sc.control.controller!r}"
+
+
+def _source_path(sc) -> Path:
+    """The file of a 'path/to/file.py:Class' controller: the run folder's kept
+    copy where one is in use (use_kept_source), else the path looked up in
+    the config's folder, then in the current one."""
+    spec = sc.control.controller
+    if spec in _KEPT:
+        return _KEPT[spec]
+    path = Path(spec.split(":")[0])
+    tried = [path] if path.is_absolute() else [_config_dir(sc) / path, Path.cwd() / path]
+    found = next((p for p in tried if p.is_file()), None)
+    if found is None:
+        raise ConfigError(f"{_where(sc)}: no file {' or '.join(map(str, dict.fromkeys(tried)))} (a relative path is "
+                          "looked up in the config's folder, then in the current one)", key="control.controller")
+    return found
+
+
+# --- the run folder's copy of a controller file ------------------------------------
+# A run of a file controller keeps a copy of the file in its folder, with its
+# SHA-256, so that plot, compare and --resume of the folder work from any
+# folder and use the source the run used, even after the original moved or changed.
+KEPT = "controller"  # the copy is OUT/controller/<file name>, described by OUT/controller/source.json
+_KEPT: dict[str, Path] = {}  # control.controller -> the kept copy in use in this process
+
+
+def keep_source(sc, out: Path) -> None:
+    """Copy sc's controller file (if it names one) into out/controller/."""
+    spec = sc.control.controller
+    if not spec or not _is_file(spec.split(":")[0]):
+        return
+    path = _source_path(sc)
+    data = path.read_bytes()
+    d = Path(out) / KEPT
+    d.mkdir(parents=True, exist_ok=True)
+    if (d / path.name).resolve() != path.resolve():
+        (d / path.name).write_bytes(data)
+    (d / "source.json").write_text(json.dumps({"controller": spec, "file": path.name, "from": str(path.resolve()),
+                                               "sha256": hashlib.sha256(data).hexdigest()}, indent=1) + "\n")
+
+
+def use_kept_source(run_dir: Path) -> None:
+    """Load the controller of the run in run_dir from the copy it kept
+    (keep_source), after checking the copy's SHA-256: a changed copy is refused."""
+    manifest = Path(run_dir) / KEPT / "source.json"
+    if not manifest.is_file():
+        return
+    info = json.loads(manifest.read_text())
+    copy = manifest.parent / info["file"]
+    if not copy.is_file() or hashlib.sha256(copy.read_bytes()).hexdigest() != info["sha256"]:
+        raise ConfigError(f"{copy}: {'missing' if not copy.is_file() else 'changed since the run'} (its SHA-256 is in "
+                          f"{manifest}); put back the file the run used (it was copied from {info['from']}) or run "
+                          "the config again", key="control.controller")
+    _KEPT[info["controller"]] = copy.resolve()
+
+
 def load_class(sc):
     """The class control.controller names; ConfigError naming the key if it cannot be had."""
     spec = sc.control.controller
-    where = f"{sc.source_file or '<config>'}: control.controller = {spec!r}"
+    where = _where(sc)
     if spec.count(":") != 1 or not all(spec.split(":")):
         raise ConfigError(f"{where} must be 'module.path:Class' or 'path/to/file.py:Class'",
                           key="control.controller")
     mod_name, cls_name = spec.split(":")
-    if mod_name.endswith(".py") or "/" in mod_name or "\\" in mod_name:
-        path = Path(mod_name)
-        tried = [path] if path.is_absolute() else [_config_dir(sc) / path, Path.cwd() / path]
-        path = next((p for p in tried if p.is_file()), None)
-        if path is None:
-            raise ConfigError(f"{where}: no file {' or '.join(map(str, dict.fromkeys(tried)))} (a relative path is "
-                              "looked up in the config's folder, then in the current one)", key="control.controller")
-        # a name that is the same in every process, so that a pickled controller loads on --resume
-        name = "taichi_mas_controller_" + hashlib.sha1(str(path.resolve()).encode()).hexdigest()[:16]
+    if _is_file(mod_name):
+        path = _source_path(sc)
+        # a name from the source itself, the same in every process and for the
+        # run folder's copy, so that a pickled controller loads on --resume
+        name = "taichi_mas_controller_" + hashlib.sha1(path.read_bytes()).hexdigest()[:16]
         module = sys.modules.get(name)
         if module is None:
             try:

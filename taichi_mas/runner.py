@@ -9,7 +9,8 @@ from pathlib import Path
 
 import numpy as np
 
-from . import checkpoint as ckpt, config as cfg, metrics
+from . import checkpoint as ckpt, config as cfg, interrupt, metrics
+from .controllers import keep_source
 from .layouts import sensor_positions, source_positions
 from .render.animation import FrameRecorder
 from .runtime import current, versions
@@ -106,6 +107,8 @@ def run_scenario(sc: cfg.Scenario, out: str | Path | None = None, quiet: bool = 
     to out every run.checkpoint_every seconds and on SIGINT or SIGTERM
     (taichi_mas/checkpoint.py); resume: a checkpoint's payload to go on from."""
     sim = Simulation(sc)
+    if out is not None:
+        keep_source(sc, Path(out))  # plot, compare and --resume of out need nothing outside it
     trackers = default_trackers(sim, quiet=quiet, label=label or sc.name)
     # the listed times and t = 0 (the layout figure); render.snapshots = [] keeps none
     snaps = Snapshots(sc.render.snapshots + (0.0,) if sc.render.snapshots else (), sc.time.dt)
@@ -130,40 +133,45 @@ def run_scenario(sc: cfg.Scenario, out: str | Path | None = None, quiet: bool = 
     t0 = time.perf_counter()
     def load_checkpoint():
         ckpt.restore(sim, trackers, resume)
+    interrupt.check()  # one that came during the set-up, even if swallowed
     try:
         sim.run(trackers, restore=load_checkpoint if resume is not None else None)
-    except Exception:
+    except BaseException:  # KeyboardInterrupt too
         next(t for t in trackers if isinstance(t, Progress)).end()  # the bar's line ends before the message
         raise
     finally:
         if ck is not None:
             ck.release()
-    total = time.perf_counter() - t0
-    rows = sim.series(0)
-    summary = summary_of(sim, 0, rows)
-    info = run_info_of(sim)
-    info["total_time_s"] = total
-    if ck is not None:
-        info["checkpoints"] = {"saved": len(ck.saves), "seconds_each": ck.saves}
-        if resume is not None:
-            info["resumed_at_step"] = resume["n"]
-    if frames is not None:
-        summary["render"], info["render"] = frames.report()
-    res = Result(sc, rows, summary, snaps.saved, Path(out) if out else None, info)
-    if out is not None:
-        out = Path(out)
-        out.mkdir(parents=True, exist_ok=True)
-        metrics.write_series(out / "series.csv", rows, sim.shape.n_robots, sim.shape.gabriel)
-        if snaps.saved:
-            save_snapshots(out / "snapshots.npz", sim, snaps.saved)
-        else:  # render.snapshots = []: none, and none of an earlier run left to be read with this one
-            (out / "snapshots.npz").unlink(missing_ok=True)
-        res.files = ["series.csv", "summary.json", "run_info.json"] + (["snapshots.npz"] if snaps.saved else [])
-        metrics.write_json(out / "summary.json", summary)
-        metrics.write_json(out / "run_info.json", info)
+    try:  # the steps are done; a signal now stops the writing
+        total = time.perf_counter() - t0
+        rows = sim.series(0)
+        summary = summary_of(sim, 0, rows)
+        info = run_info_of(sim)
+        info["total_time_s"] = total
         if ck is not None:
-            ck.done()  # only now: a failure while writing leaves the checkpoint to resume from
-    return res
+            info["checkpoints"] = {"saved": len(ck.saves), "seconds_each": ck.saves}
+            if resume is not None:
+                info["resumed_at_step"] = resume["n"]
+        if frames is not None:
+            summary["render"], info["render"] = frames.report()
+        res = Result(sc, rows, summary, snaps.saved, Path(out) if out else None, info)
+        if out is not None:
+            out = Path(out)
+            out.mkdir(parents=True, exist_ok=True)
+            metrics.write_series(out / "series.csv", rows, sim.shape.n_robots, sim.shape.gabriel)
+            if snaps.saved:
+                save_snapshots(out / "snapshots.npz", sim, snaps.saved)
+            else:  # render.snapshots = []: none, and none of an earlier run left to be read with this one
+                (out / "snapshots.npz").unlink(missing_ok=True)
+            res.files = ["series.csv", "summary.json", "run_info.json"] + (["snapshots.npz"] if snaps.saved else [])
+            metrics.write_json(out / "summary.json", summary)
+            metrics.write_json(out / "run_info.json", info)
+            if ck is not None:
+                ck.done()  # only now: a failure while writing leaves the checkpoint to resume from
+        return res
+    except KeyboardInterrupt:
+        raise KeyboardInterrupt(f"interrupted ({interrupt.name()}) while the results were written to {out}; "
+                                + (ck.what_is_saved() if ck is not None else "nothing was saved")) from None
 
 
 def _finite(x) -> bool:

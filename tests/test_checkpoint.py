@@ -149,3 +149,46 @@ def test_a_rerun_into_an_unfinished_runs_folder_is_refused_unless_asked(tmp_path
     r = subprocess.run(cmd + ["--discard-checkpoint"], capture_output=True, text=True)
     assert r.returncode == 0, r.stderr
     assert not ckpt.path_in(out).exists() and (out / "summary.json").exists()
+
+
+SWALLOWED = """
+import os, signal, sys, time
+from taichi_mas import interrupt
+interrupt.catch()
+try:  # a Ctrl-C that lands in code with a bare except, as Taichi's kernel decorator has
+    os.kill(os.getpid(), signal.SIGINT)
+    time.sleep(1)
+except BaseException:
+    pass
+from taichi_mas.cli import main
+sys.exit(main(sys.argv[1:]))
+"""
+
+
+def test_a_swallowed_interrupt_at_start_up_still_stops_the_run(tmp_path):
+    d = tmp_path / "o"
+    r = subprocess.run([sys.executable, "-c", SWALLOWED, "run", PAPER, "--quiet", "--no-render", "--out", str(d)],
+                       capture_output=True, text=True, env={**os.environ, "MPLBACKEND": "Agg"})
+    assert r.returncode == 130, r.stderr
+    assert r.stderr == "interrupted (SIGINT); nothing was saved\n"
+    assert not (d / "series.csv").exists()
+
+
+@pytest.mark.parametrize("delay", [0.3, 0.7, 1.1, 1.5, 2.5])
+def test_ctrl_c_at_start_up_stops_the_command_and_says_what_was_saved(tmp_path, delay):
+    # the issue's command, interrupted while it imports, compiles or steps: never a finished run
+    d = tmp_path / "o"
+    p = subprocess.Popen([sys.executable, "-m", "taichi_mas", "run", PAPER, "--set", "grid.nx=301",
+                          "--set", "grid.ny=301", "--quiet", "--out", str(d)], stdout=subprocess.PIPE,
+                         stderr=subprocess.PIPE, text=True, env={**os.environ, "MPLBACKEND": "Agg"})
+    time.sleep(delay)
+    p.send_signal(signal.SIGINT)
+    _, err = p.communicate(timeout=120)
+    assert p.returncode == 130, err
+    line = err.splitlines()[-1]
+    assert err.endswith("\n") and line.startswith("interrupted (SIGINT)"), err
+    if (d / "checkpoint.pkl").exists():
+        assert f"saved {d / 'checkpoint.pkl'}; resume with: taichi-mas run --resume {d}" in line
+    else:
+        assert line.endswith("nothing was saved"), err
+    assert not (d / "series.csv").exists()

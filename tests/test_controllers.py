@@ -208,3 +208,77 @@ def test_unknown_params_are_refused_naming_the_key(tmp_path):
     path = write_law(tmp_path, HELD)
     with pytest.raises(config.ConfigError, match=r"control.params: Held\(\*\*params\) raised TypeError"):
         Simulation(config.load(PAPER, QUIET + [f"control.controller={path}:Held", "control.params.gian=0.05"]))
+
+
+MINE = '''from taichi_mas.laws import CVT
+
+
+class Mine(CVT):
+    """the CVT law under a name of the user's"""
+'''
+
+
+def test_a_run_keeps_its_controller_file_for_plot_compare_and_resume_from_anywhere(tmp_path):
+    # the run is made in the law's folder; everything after it from another
+    # folder, with the law's file gone: the run folder's copy serves
+    import os
+    import signal
+    import time
+    from pathlib import Path
+
+    work, elsewhere = tmp_path / "work", tmp_path / "elsewhere"
+    work.mkdir()
+    elsewhere.mkdir()
+    (work / "my_law.py").write_text(MINE)
+    (work / "my_scenario.toml").write_text(Path(PAPER).read_text())
+    env = {**os.environ, "MPLBACKEND": "Agg"}
+    cli = [sys.executable, "-m", "taichi_mas.cli"]
+    keys = ["--set", "control.controller=my_law.py:Mine", "--set", "grid.nx=101", "--set", "grid.ny=101",
+            "--set", "time.T=4", "--set", "run.checkpoint_every=0.2", "--no-render", "--quiet"]
+    p = subprocess.Popen([*cli, "run", "my_scenario.toml", *keys, "--out", "out"], cwd=work, env=env,
+                         stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    t0 = time.monotonic()
+    while not (work / "out" / "checkpoint.pkl").exists() and p.poll() is None and time.monotonic() - t0 < 120:
+        time.sleep(0.02)
+    p.send_signal(signal.SIGINT)
+    _, err = p.communicate(timeout=120)
+    assert p.returncode == 130, err
+    hint = err.strip().splitlines()[-1].split("resume with: ")[1]
+    (work / "my_law.py").unlink()
+    assert hint.startswith("taichi-mas run --resume /"), hint  # a command that holds from any folder
+    r = subprocess.run([*cli, *hint.split()[1:]], cwd=elsewhere, env=env, capture_output=True, text=True)
+    assert r.returncode == 0, r.stderr
+    run_dir = work / "out"
+    assert (run_dir / "controller" / "my_law.py").read_text() == MINE
+    for args in (["plot", str(run_dir)], ["compare", str(run_dir), str(run_dir), "--out", str(elsewhere / "cmp")]):
+        r = subprocess.run([*cli, *args], cwd=elsewhere, env=env, capture_output=True, text=True)
+        assert r.returncode == 0, (args, r.stderr)
+    # a copy changed after the run is refused in one line, naming the file and the hash's record
+    (run_dir / "controller" / "my_law.py").write_text(MINE + "# edited\n")
+    r = subprocess.run([*cli, "plot", str(run_dir)], cwd=elsewhere, env=env, capture_output=True, text=True)
+    assert r.returncode != 0 and len(r.stderr.strip().splitlines()) == 1, r.stderr
+    assert "my_law.py: changed since the run" in r.stderr and "source.json" in r.stderr
+
+
+def test_the_figures_of_a_run_with_a_law_of_its_own_name_the_law_not_the_paper(tmp_path, monkeypatch):
+    from taichi_mas.render import figures
+    from taichi_mas.runner import run_scenario
+
+    sc = config.load(PAPER, QUIET + ["time.T=1.0"] + CVT)
+    run_scenario(sc, tmp_path, quiet=True, render=False)
+    seen, real = [], figures._save
+
+    def save(fig, path):  # every title, text and legend entry of the figure
+        for ax in fig.axes:
+            seen.append(ax.get_title())
+            if ax.get_legend() is not None:
+                seen.extend(t.get_text() for t in ax.get_legend().get_texts())
+        seen.extend(t.get_text() for t in fig.texts)
+        if fig._suptitle is not None:
+            seen.append(fig._suptitle.get_text())
+        return real(fig, path)
+
+    monkeypatch.setattr(figures, "_save", save)
+    assert figures.plot_dir(tmp_path)
+    assert not [t for t in seen if "Fig." in t or "deployment methods" in t or "moving robots" in t], seen
+    assert any(t.startswith("CVT (taichi_mas.laws)") for t in seen), seen

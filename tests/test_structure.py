@@ -79,9 +79,16 @@ def test_no_import_cycle():
             visit(m, [m])
 
 
+# the command's entry imports the CLI, and with it Taichi, inside main(): only
+# after it has caught SIGINT and SIGTERM (taichi_mas/interrupt.py says why)
+SIGNALS_FIRST = {"taichi_mas.entry"}
+
+
 def test_function_level_imports_are_only_of_deferred_packages():
     bad = []
     for m, f in modules().items():
+        if m in SIGNALS_FIRST:
+            continue
         tree = ast.parse(f.read_text())
         top = {id(n) for n in tree.body}
         for node in ast.walk(tree):

@@ -270,3 +270,23 @@ def test_a_set_of_a_sweep_key_is_checked_and_takes_effect():
         sweep.load_spec(spec, ["sweep.foo=2"])
     with pytest.raises(ConfigError, match=r"--set sweep.replicates.count=0: sweep.replicates.count = 0 must be"):
         sweep.load_spec(spec, ["sweep.replicates.count=0"])
+
+
+def test_an_interrupted_sweep_keeps_its_rows_and_says_how_to_go_on(tmp_path, monkeypatch):
+    from taichi_mas.sweep import command
+
+    real = command.local
+
+    def stopped(batches, *args):  # the first batch, then Ctrl-C
+        stream = real(batches, *args)
+        yield next(stream)
+        raise KeyboardInterrupt
+
+    monkeypatch.setattr(command, "local", stopped)
+    plan = sweep.load_spec(TINY)
+    with pytest.raises(KeyboardInterrupt) as e:
+        sweep.run_sweep(plan, tmp_path, batch=2, quiet=True)
+    kept = sweep.read_table(tmp_path / "sweep.csv")
+    assert 0 < len(kept) < len(plan.members)
+    assert (f"{len(kept)} of {len(plan.members)} members are in {tmp_path / 'sweep.csv'}; go on with: "
+            f"taichi-mas sweep {plan.source} --out {tmp_path.resolve()} --resume") in str(e.value)

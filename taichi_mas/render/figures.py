@@ -17,12 +17,14 @@ from __future__ import annotations
 
 import json
 import math
+import warnings
 from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
 
 from .. import config as cfg, runtime
+from ..controllers import use_kept_source
 from ..layouts import group_points, obstacle_positions, sensor_positions, source_positions
 from ..metrics import read_series
 from . import colormap as cm, raster
@@ -86,7 +88,9 @@ def scenario_from_summary(summary: dict, where: Path) -> cfg.Scenario:
 
     data = back(summary["config"])
     data.pop("source_file", None)
-    return cfg.from_dict(data, source=str(where))
+    with warnings.catch_warnings():  # a key without effect was reported when the run started
+        warnings.simplefilter("ignore", cfg.ConfigWarning)
+        return cfg.from_dict(data, source=str(where))
 
 
 def load_run(d: Path) -> RunFiles:
@@ -95,6 +99,7 @@ def load_run(d: Path) -> RunFiles:
         if not (d / name).exists():
             raise FileNotFoundError(f"{d}: no {name}; run `taichi-mas run CONFIG --out {d}` first")
     summary = json.loads((d / "summary.json").read_text())
+    use_kept_source(d)  # a controller file is read from the run's own copy
     sc = scenario_from_summary(summary, d / "summary.json")
     snaps = None
     if (d / "snapshots.npz").exists():
@@ -106,30 +111,49 @@ def load_run(d: Path) -> RunFiles:
 def plot_dir(d: Path) -> list[Path]:
     """Draw every figure that applies to the run (or paper) folder d; returns the files written."""
     d = Path(d)
-    if all((d / m / "series.csv").exists() for m in PAPER_MODES):
+    styles = None
+    paper = all((d / m / "series.csv").exists() for m in PAPER_MODES)
+    if paper:
         runs = {m: load_run(d / m) for m in PAPER_MODES}
         main = runs["cvt"]
     elif (d / "series.csv").exists():
         main = load_run(d)
-        runs = {main.sc.control.mode: main}
+        runs = {"run": main}
+        styles = {"run": (law_label(main.sc), *MODE_STYLE["cvt"][1:])}
     else:
         raise FileNotFoundError(f"{d} holds neither a run (series.csv) nor the paper's {', '.join(PAPER_MODES)} "
                                 f"folders; run `taichi-mas run CONFIG --out {d}` or `taichi-mas paper --out {d}`")
     out: list[Path] = []
-    for path in (fig_layout(main, d / "fig01_layout.png"),
-                 *fig_frames(main, d),
-                 fig_obstacle_distance(main, d / "fig06_obstacle_distance.png"),
-                 fig_trajectories(main, d / "fig07_trajectories.png"),
-                 fig_sensor_sum(runs, d / "fig08_sensor_sum.png"),
-                 fig_voronoi(main, d / "fig09_voronoi.png"),
-                 fig_safe(runs, d / "fig10_safe.png"),
-                 fig_ledger(main, d / "fig11_ledger.png")):
+    for path in (fig_layout(main, d / "fig01_layout.png", paper),
+                 *fig_frames(main, d, paper),
+                 fig_obstacle_distance(main, d / "fig06_obstacle_distance.png", paper),
+                 fig_trajectories(main, d / "fig07_trajectories.png", paper),
+                 fig_sensor_sum(runs, d / "fig08_sensor_sum.png", styles,
+                                _title(8, "Evolution of the amount of pollutants", paper, "Sum of the sensor readings")),
+                 fig_voronoi(main, d / "fig09_voronoi.png", paper),
+                 fig_safe(runs, d / "fig10_safe.png", styles,
+                          _title(10, "Comparison of two robot deployment methods", paper, "Sensors in the safe band")),
+                 fig_ledger(main, d / "fig11_ledger.png", paper)):
         if path is not None:
             out.append(path)
     return out
 
 
 # --- helpers ------------------------------------------------------------------------------
+
+def _title(num: int, text: str, paper: bool, neutral: str | None = None) -> str:
+    """The paper's "Fig. N  ..." for the paper's folder; for any other run the
+    text alone (or a neutral one), since its figures are not the paper's."""
+    return f"Fig. {num}  {text}" if paper else (neutral or text)
+
+
+def law_label(sc) -> str:
+    """What a run's curve is called: the built-in law's mode, or the user's class (and its module)."""
+    if sc.control.controller:
+        module, cls = sc.control.controller.rsplit(":", 1)
+        return f"{cls} ({module})"
+    return MODE_STYLE.get(sc.control.mode, (sc.control.mode,))[0]
+
 
 def _figure(w_in: float, h_in: float):
     from matplotlib.backends.backend_agg import FigureCanvasAgg
@@ -208,7 +232,7 @@ def _norm_of(run: RunFiles) -> cm.Norm:
 
 # --- the figures ----------------------------------------------------------------------------
 
-def fig_layout(run: RunFiles, path: Path) -> Path:
+def fig_layout(run: RunFiles, path: Path, paper: bool = True) -> Path:
     """Fig. 1: initial robots, sensors, source, obstacle start and path."""
     sc = run.sc
     fig = _figure(5.6, 5.4)
@@ -234,11 +258,11 @@ def fig_layout(run: RunFiles, path: Path) -> Path:
         ax.plot([], [], "o", ms=9, mfc=_rc(0), mec="k", label=f"robots ({sc.n_robots})")
     _domain(ax, sc)
     ax.legend(loc="upper left", fontsize=7.5, framealpha=0.9)
-    ax.set_title("Fig. 1  Initial layout of actuators, sensors and obstacle", fontsize=10)
+    ax.set_title(_title(1, "Initial layout of actuators, sensors and obstacle", paper), fontsize=10)
     return _save(fig, path)
 
 
-def fig_frames(run: RunFiles, d: Path) -> list[Path | None]:
+def fig_frames(run: RunFiles, d: Path, paper: bool = True) -> list[Path | None]:
     """Figs. 2-5: the renderer's frame (3D field, robots) at t = 1.0, 1.3, 1.8, 3.9 s."""
     try:
         runtime.current()
@@ -258,13 +282,14 @@ def fig_frames(run: RunFiles, d: Path) -> list[Path | None]:
         ax = fig.add_axes([0, 0, 1, H / (H + top)])
         ax.imshow(img, interpolation="nearest")
         ax.set_axis_off()
-        fig.text(0.5, 1 - 0.5 * top / (H + top), f"Fig. {num}  Evolution of the diffusion process at t = {t:g} s",
+        fig.text(0.5, 1 - 0.5 * top / (H + top),
+                 _title(num, f"Evolution of the diffusion process at t = {t:g} s", paper, f"The field at t = {t:g} s"),
                  ha="center", va="center", fontsize=11)
         out.append(_save(fig, d / f"fig{num:02d}_frame_t{t:.1f}s.png"))
     return out
 
 
-def fig_obstacle_distance(run: RunFiles, path: Path) -> Path | None:
+def fig_obstacle_distance(run: RunFiles, path: Path, paper: bool = True) -> Path | None:
     """Fig. 6: distance from the obstacle to the two robots that come nearest (robots 3 and 4 in the paper)."""
     sc, s = run.sc, run.series
     if not sc.obstacles or not sc.n_robots:
@@ -278,11 +303,11 @@ def fig_obstacle_distance(run: RunFiles, path: Path) -> Path | None:
     ax.axhline(sc.avoidance.rho_0, color="k", ls="--", lw=1.0, label=f"$\\rho_0$ = {sc.avoidance.rho_0:g}")
     ax.set_xlim(0, sc.time.T)
     ax.set_ylim(0, max(0.3, 1.1 * sc.avoidance.rho_0))
-    _finish_time_plot(ax, "distance to the obstacle", "Fig. 6  Distance between the obstacle and the robots")
+    _finish_time_plot(ax, "distance to the obstacle", _title(6, "Distance between the obstacle and the robots", paper))
     return _save(fig, path)
 
 
-def fig_trajectories(run: RunFiles, path: Path) -> Path | None:
+def fig_trajectories(run: RunFiles, path: Path, paper: bool = True) -> Path | None:
     """Fig. 7: robot trajectories over the whole run."""
     sc, s = run.sc, run.series
     if not sc.n_robots:
@@ -301,7 +326,7 @@ def fig_trajectories(run: RunFiles, path: Path) -> Path | None:
     ax.plot([], [], "o", ms=8, mfc="0.7", mec="k", label=f"end (t = {s['t'][-1]:g} s)")
     _domain(ax, sc)
     ax.legend(loc="upper left", fontsize=7.5, framealpha=0.9)
-    ax.set_title(f"Fig. 7  Robot trajectories, t \u2264 {s['t'][-1]:g} s", fontsize=10)
+    ax.set_title(_title(7, f"Robot trajectories, t \u2264 {s['t'][-1]:g} s", paper), fontsize=10)
     return _save(fig, path)
 
 
@@ -358,7 +383,7 @@ def voronoi_cells(points: np.ndarray, Lx: float, Ly: float) -> list[np.ndarray]:
     return cells
 
 
-def fig_voronoi(run: RunFiles, path: Path) -> Path | None:
+def fig_voronoi(run: RunFiles, path: Path, paper: bool = True) -> Path | None:
     """Fig. 9: Voronoi cells at t = 0.6, 1.8, 3.0, 4.2 s: exact cells of the robots, and the
     sensors coloured by the cell the controller used (snapshot labels)."""
     sc = run.sc
@@ -389,7 +414,8 @@ def fig_voronoi(run: RunFiles, path: Path) -> Path | None:
         _domain(ax, sc)
         ax.set_title(f"t = {t:g} s", fontsize=9)
         ax.tick_params(labelsize=7)
-    fig.suptitle("Fig. 9  Evolution of Voronoi diagrams (+: cell centroids)", fontsize=10)
+    fig.suptitle(_title(9, "Evolution of Voronoi diagrams (+: cell centroids)", paper,
+                        "Voronoi cells (+: cell centroids)"), fontsize=10)
     fig.subplots_adjust(left=0.08, right=0.97, bottom=0.07, top=0.91, wspace=0.25, hspace=0.3)
     return _save(fig, path)
 
@@ -411,7 +437,7 @@ def fig_safe(runs: dict, path: Path, styles: dict | None = None,
     return _save(fig, path)
 
 
-def fig_ledger(run: RunFiles, path: Path) -> Path | None:
+def fig_ledger(run: RunFiles, path: Path, paper: bool = True) -> Path | None:
     """Where the mass went (docs/model.md §13): the field's mass and the
     ledger's three cumulative terms over time; mass(0) + source_in -
     released - boundary_out is the mass again, to round-off (the largest
@@ -427,7 +453,7 @@ def fig_ledger(run: RunFiles, path: Path) -> Path | None:
     ax.plot(s["t"], s["boundary_out"], color="tab:green", lw=1.6, ls="--",
             label="out through the boundary (boundary_out)")
     ax.set_xlim(0, run.sc.time.T)
-    _finish_time_plot(ax, "mass", f"Fig. 11  Where the mass went (largest residual {np.max(np.abs(res)):.1g})",
+    _finish_time_plot(ax, "mass", _title(11, f"Where the mass went (largest residual {np.max(np.abs(res)):.1g})", paper),
                       legend_loc="upper left")
     return _save(fig, path)
 

@@ -9,7 +9,7 @@ import sys
 import time
 from pathlib import Path
 
-from .. import config as cfg, metrics
+from .. import config as cfg, interrupt, metrics
 from ..config import ConfigError
 from ..runtime import versions
 from .batches import Batch, batch_key, make_batches, run_batch
@@ -56,25 +56,32 @@ def run_sweep(plan: Plan, out: str | Path, engine: str = "local", address: str |
         stream = local(batches, series, arch, precision, seed, progress)
     else:
         stream = ray(batches, series, arch, precision, seed, address, workers, quiet)
-    infos, failed, ran = [], [], []
-    with open(path, "a", newline="") as f:
-        w = csv.DictWriter(f, columns(plan))
-        for bt, res, info in stream:
-            if res is None:
-                failed.append({"batch": bt.index, "members": [m.id for m in bt.members], "error": info})
-                log.warning("sweep batch %d (%s..%s) failed: %s", bt.index, bt.members[0].id,
-                            bt.members[-1].id, info)
-                continue
-            for m, r in zip(bt.members, res):
-                if series:
-                    _write_member(out / "members" / m.id, m, r)
-                row = table_row(m, r)
-                rows[m.id] = row
-                w.writerow(row)
-                ran.append(m.id)
-            f.flush()  # a finished batch survives whatever happens next
-            infos.append({"batch": bt.index, "first": bt.members[0].id, "last": bt.members[-1].id, **info})
-            progress.add(len(bt.members))
+    try:
+        infos, failed, ran = [], [], []
+        with open(path, "a", newline="") as f:
+            w = csv.DictWriter(f, columns(plan))
+            for bt, res, info in stream:
+                if res is None:
+                    failed.append({"batch": bt.index, "members": [m.id for m in bt.members], "error": info})
+                    log.warning("sweep batch %d (%s..%s) failed: %s", bt.index, bt.members[0].id,
+                                bt.members[-1].id, info)
+                    continue
+                for m, r in zip(bt.members, res):
+                    if series:
+                        _write_member(out / "members" / m.id, m, r)
+                    row = table_row(m, r)
+                    rows[m.id] = row
+                    w.writerow(row)
+                    ran.append(m.id)
+                f.flush()  # a finished batch survives whatever happens next
+                infos.append({"batch": bt.index, "first": bt.members[0].id, "last": bt.members[-1].id, **info})
+                progress.add(len(bt.members))
+    except KeyboardInterrupt:  # every finished batch is in sweep.csv already (flushed)
+        progress.show(progress.done, final=True)
+        write_sorted(path, plan, rows)
+        raise KeyboardInterrupt(f"interrupted ({interrupt.name()}): {len(rows)} of {len(plan.members)} members are "
+                                f"in {path}; go on with: taichi-mas sweep {plan.source} --out {out.resolve()} "
+                                "--resume (repeating any --set)") from None
     wall = time.perf_counter() - t0
     progress.show(progress.done, final=True)
     write_sorted(path, plan, rows)

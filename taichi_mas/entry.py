@@ -1,0 +1,20 @@
+"""The taichi-mas command: signals caught first (taichi_mas/interrupt.py),
+then the CLI, whose imports compile nothing but take a second."""
+
+import sys
+
+from . import interrupt
+
+
+def main() -> int:
+    interrupt.catch()
+    try:
+        from .cli import main as cli_main
+    except KeyboardInterrupt:
+        print(f"interrupted ({interrupt.name()}) while starting; nothing was saved", file=sys.stderr)
+        return interrupt.exit_code()
+    return cli_main()
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,48 @@
+"""SIGINT and SIGTERM from the moment the taichi-mas command starts.
+
+Taichi decorates each kernel through a function with a bare ``except:``
+(taichi.lang.kernel_impl._inside_class, 1.7.4), so a Ctrl-C that lands
+while the package's modules are imported raises its KeyboardInterrupt there,
+where it is swallowed, and the run goes on: 3 runs in 10 finished with rc 0
+after a SIGINT about 1 s in. The command's entry (taichi_mas.entry) catches
+the signals before it imports anything heavy: the handler notes the signal
+and raises KeyboardInterrupt as Python's would, and ``check()`` raises it
+again where start-up ends (the Checkpointer's handler takes over there, or
+the steps begin), so a swallowed one still stops the command.
+
+Imports nothing of the package: it must load before Taichi does.
+"""
+
+import signal
+
+_signum = 0
+
+
+def catch() -> None:
+    for s in (signal.SIGINT, signal.SIGTERM):
+        signal.signal(s, _note)
+
+
+def _note(signum, frame) -> None:
+    global _signum
+    _signum = signum
+    raise KeyboardInterrupt
+
+
+def pending() -> int:
+    """The signal noted so far (0: none)."""
+    return _signum
+
+
+def check() -> None:
+    """Raise KeyboardInterrupt if a signal came, even one something swallowed."""
+    if _signum:
+        raise KeyboardInterrupt
+
+
+def name(default: int = signal.SIGINT) -> str:
+    return signal.Signals(_signum or default).name
+
+
+def exit_code(default: int = signal.SIGINT) -> int:
+    return 128 + (_signum or default)

@@ -211,7 +211,7 @@ class Checkpointer(Tracker):
     handled it; then, on a signal, raises Interrupted."""
 
     def __init__(self, out: Path, every: float, trackers: list, extra: dict, n_updates: int = 20,
-                 clock=time.monotonic):
+                 clock=time.monotonic, saved_n: int | None = None):
         """n_updates: its stops a run, at the progress bar's steps
         (trackers.update_count), so that in a terminal it adds none; a stop
         ends a kernel launch, so a stop every few steps would slow a small
@@ -226,14 +226,14 @@ class Checkpointer(Tracker):
         self.saves = []  # seconds each save took
         self._last = None
         self._old = {}
-        self._saved_n = 0  # the step of the last save
+        self.saved_n = saved_n  # the step of the checkpoint on disk (a resumed run's), None before a save
 
     def stops(self, n_total: int):
         k = max(1, n_total // self.n_updates)
         return range(k, n_total + 1, k)
 
     def initialize(self, sim) -> None:
-        interrupt.check()  # one that came during the set-up: nothing to save yet
+        interrupt.check("before the first step; " + self.what_is_saved())  # one during the set-up
         self._last = self.clock()
         for s in (signal.SIGINT, signal.SIGTERM):
             try:
@@ -242,6 +242,7 @@ class Checkpointer(Tracker):
                 pass
 
     def _on_signal(self, signum, frame) -> None:
+        interrupt.note(signum)  # the exit code says which
         if self.signum:  # a second one: stop at once, saving nothing more
             self._restore_handlers()
             raise KeyboardInterrupt(f"interrupted again ({signal.Signals(signum).name}): stopped at once; "
@@ -257,12 +258,13 @@ class Checkpointer(Tracker):
         finished = sim.n >= sim.n_total
         due = not finished and self.every > 0 and self.clock() - self._last >= self.every
         if self.signum:
-            self.release()
-            try:
+            try:  # a second signal now stops the save (the last checkpoint stays whole) and says what is left
                 self._save(sim)
             except (CheckpointError, OSError) as e:
                 raise CheckpointError(f"interrupted at step {sim.n:,} of {sim.n_total:,}, but no checkpoint could "
                                       f"be saved ({e}); nothing is left to resume") from None
+            finally:
+                self.release()
             raise Interrupted(self.signum, self.path, sim.n, sim.n_total, sim.t)
         if due:
             try:
@@ -277,7 +279,7 @@ class Checkpointer(Tracker):
         self.path.parent.mkdir(parents=True, exist_ok=True)
         try:
             self.saves.append(save(self.path, sim, self.trackers, self.extra))
-            self._saved_n = sim.n
+            self.saved_n = sim.n
         except BaseException:
             self.path.with_name(self.path.name + ".tmp").unlink(missing_ok=True)
             raise
@@ -285,10 +287,10 @@ class Checkpointer(Tracker):
 
     def what_is_saved(self) -> str:
         """The checkpoint left on disk, in words, with the command that goes on from it."""
-        if not self.saves or not self.path.exists():
+        if self.saved_n is None or not self.path.exists():
             return "nothing was saved"
-        return (f"{self.path} holds the run at step {self._saved_n:,} "
-                f"(resume with: taichi-mas run --resume {self.path.parent.resolve()})")
+        return (f"{self.path} holds the run at step {self.saved_n:,}; resume with: taichi-mas run --resume "
+                f"{self.path.parent.resolve()}")
 
     def release(self) -> None:
         """Give SIGINT and SIGTERM back to whoever had them."""

@@ -18,7 +18,7 @@ from . import checkpoint as ckpt, config as cfg, interrupt, runtime
 from .bench import main as bench_main
 from .budget import combine, estimate
 from .checkpoint import Interrupted
-from .controllers import use_kept_source
+from .controllers import kept_source
 from .errors import CheckpointError, SimulationError
 from .parser import PAPER_CONFIG, build_parser
 from .paper import calibrate, check_paper_config, reproduce, variants
@@ -96,7 +96,7 @@ def _main(argv=None) -> int:
         print(f"error: {e}", file=sys.stderr)
         return 2
     except KeyboardInterrupt as e:  # what was saved, if anything, is in the message of whoever knew
-        print(str(e) or f"interrupted ({interrupt.name()}); nothing was saved", file=sys.stderr)
+        print(str(e) or f"interrupted ({interrupt.name()})", file=sys.stderr)
         return interrupt.exit_code()
     except Exception as e:  # the run's own errors carry their fix; show them plainly
         if isinstance(e, Interrupted):  # saved; the message names the command that goes on
@@ -116,7 +116,6 @@ def _resume(args) -> int:
     d = Path(args.resume)
     path = ckpt.path_in(d)
     payload = ckpt.read(path)
-    use_kept_source(d)  # the controller file the run used, from its folder
     payload["path"] = str(path)
     sc = scenario_from_summary({"config": payload["config"]}, Path(payload["source_file"] or path))
     if ckpt.config_digest(cfg.to_dict(sc)) != payload["config_sha256"]:
@@ -185,12 +184,13 @@ def _budget(batches, precision: str, render: bool, checkpoint: bool = False) -> 
 
 
 def _dispatch(args) -> int:
-    interrupt.check()  # a signal during the imports, even one that Taichi swallowed
+    interrupt.check("while starting; nothing was saved")  # one during the imports, even if Taichi swallowed it
     if args.cmd == "check":
         print(check(args.config, args.overrides, args.precision))
         return 0
     if args.cmd == "run" and args.resume is not None:
-        return _resume(args)
+        with kept_source(args.resume):  # a controller file: the copy the run kept
+            return _resume(args)
     if args.cmd == "run":
         if args.config is None:
             print("error: taichi-mas run needs a CONFIG (a scenario TOML), or --resume DIR to go on with an "

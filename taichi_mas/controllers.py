@@ -20,6 +20,7 @@ the whole batch, never per member or robot.
 
 from __future__ import annotations
 
+import contextlib
 import hashlib
 import importlib
 import importlib.util
@@ -81,7 +82,7 @@ def _where(sc) -> str:
 
 def _source_path(sc) -> Path:
     """The file of a 'path/to/file.py:Class' controller: the run folder's kept
-    copy where one is in use (use_kept_source), else the path looked up in
+    copy where one is in use (kept_source), else the path looked up in
     the config's folder, then in the current one."""
     spec = sc.control.controller
     if spec in _KEPT:
@@ -97,10 +98,11 @@ def _source_path(sc) -> Path:
 
 # --- the run folder's copy of a controller file ------------------------------------
 # A run of a file controller keeps a copy of the file in its folder, with its
-# SHA-256, so that plot, compare and --resume of the folder work from any
-# folder and use the source the run used, even after the original moved or changed.
+# SHA-256, so that --resume of the folder works from any folder and with the
+# source the run used, even after the original moved or changed (plot and
+# compare read only the folder's files: they need no controller).
 KEPT = "controller"  # the copy is OUT/controller/<file name>, described by OUT/controller/source.json
-_KEPT: dict[str, Path] = {}  # control.controller -> the kept copy in use in this process
+_KEPT: dict[str, Path] = {}  # control.controller -> the kept copy, within kept_source() only
 
 
 def keep_source(sc, out: Path) -> None:
@@ -109,28 +111,40 @@ def keep_source(sc, out: Path) -> None:
     if not spec or not _is_file(spec.split(":")[0]):
         return
     path = _source_path(sc)
-    data = path.read_bytes()
     d = Path(out) / KEPT
+    if path.resolve() == (d / path.name).resolve():  # a resumed run: the copy and its record stay as they are
+        return
+    data = path.read_bytes()
     d.mkdir(parents=True, exist_ok=True)
-    if (d / path.name).resolve() != path.resolve():
-        (d / path.name).write_bytes(data)
+    (d / path.name).write_bytes(data)
     (d / "source.json").write_text(json.dumps({"controller": spec, "file": path.name, "from": str(path.resolve()),
                                                "sha256": hashlib.sha256(data).hexdigest()}, indent=1) + "\n")
 
 
-def use_kept_source(run_dir: Path) -> None:
-    """Load the controller of the run in run_dir from the copy it kept
-    (keep_source), after checking the copy's SHA-256: a changed copy is refused."""
+@contextlib.contextmanager
+def kept_source(run_dir: Path):
+    """Within it, the controller of the run in run_dir loads from the copy
+    the run kept (keep_source), once its SHA-256 is checked: a copy changed
+    or missing since the run is refused in one line."""
     manifest = Path(run_dir) / KEPT / "source.json"
     if not manifest.is_file():
+        yield
         return
-    info = json.loads(manifest.read_text())
-    copy = manifest.parent / info["file"]
-    if not copy.is_file() or hashlib.sha256(copy.read_bytes()).hexdigest() != info["sha256"]:
+    try:
+        info = json.loads(manifest.read_text())
+        spec, copy, sha = info["controller"], manifest.parent / info["file"], info["sha256"]
+    except (ValueError, KeyError, TypeError) as e:
+        raise ConfigError(f"{manifest}: not a record of the controller's copy ({type(e).__name__}: {_one_line(e)}); "
+                          "run the config again", key="control.controller") from None
+    if not copy.is_file() or hashlib.sha256(copy.read_bytes()).hexdigest() != sha:
         raise ConfigError(f"{copy}: {'missing' if not copy.is_file() else 'changed since the run'} (its SHA-256 is in "
-                          f"{manifest}); put back the file the run used (it was copied from {info['from']}) or run "
-                          "the config again", key="control.controller")
-    _KEPT[info["controller"]] = copy.resolve()
+                          f"{manifest}); put back the file the run used (it was copied from {info.get('from')}) or "
+                          "run the config again", key="control.controller")
+    _KEPT[spec] = copy.resolve()
+    try:
+        yield
+    finally:
+        _KEPT.pop(spec, None)
 
 
 def load_class(sc):

@@ -512,7 +512,8 @@ def init_cells(st: ti.template()):
     for c in range(ti.static(fields.threads(st.B * st.n_sensors))):
         lo, hi = fields.chunk(c, st.B * st.n_sensors)
         for e in range(lo, hi):
-            st.cell_members[e // st.n_sensors, e % st.n_sensors] = e % st.n_sensors
+            s = e % ti.static(max(st.n_sensors, 1))  # (no sensors: no iteration, and no division by 0 compiled)
+            st.cell_members[e // ti.static(max(st.n_sensors, 1)), s] = s
     for b in range(st.B):
         # until the first control update every sensor is listed under robot
         # 0 (so it is read) with a count of 0 (so nothing is released)

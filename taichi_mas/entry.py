@@ -10,10 +10,11 @@ def main() -> int:
     interrupt.catch()
     try:
         from .cli import main as cli_main
-    except KeyboardInterrupt:
-        print(f"interrupted ({interrupt.name()}) while starting; nothing was saved", file=sys.stderr)
+
+        return cli_main()
+    except KeyboardInterrupt as e:  # before the CLI's own handling starts (or after it ends)
+        print(str(e) or f"interrupted ({interrupt.name()}) while starting; nothing was saved", file=sys.stderr)
         return interrupt.exit_code()
-    return cli_main()
 
 
 if __name__ == "__main__":

@@ -105,11 +105,12 @@ class Group:
 # A loop whose size Taichi knows at compile time is dispatched as one thread
 # per iteration, and Vulkan caps a dispatch at 65,535 workgroups
 # (runtime.static_loop_cap: 8.4 M iterations at Taichi's workgroups of 128,
-# 524,280 at lavapipe's of 8); past it the launch fails. A loop whose bound
-# is known only at launch runs on a fixed grid of threads, each striding
-# over the iterations, at any size. Kernels keep the fixed-size loop where
-# it fits (it is faster, and on the CPU it is always taken) and past the cap
-# loop over e in range(n) with n known at launch, and element(f, e) for the index.
+# 524,280 at lavapipe's of 8); past it the launch fails. Past the cap a
+# loop here runs in chunks, each thread taking per_thread(n) iterations, all
+# sizes still fixed at compile time; where the loop fits a chunk is one
+# iteration (on the CPU always), so the loop is the plain one. (The GPU
+# driver's hot loops take a bound known at launch instead, which Taichi runs
+# on a fixed grid of threads that stride over the iterations: drivers/gpu.py.)
 
 def fits(n: int) -> bool:
     """A loop of n iterations, its size fixed at compile time, dispatches on the running arch."""
@@ -214,16 +215,26 @@ def to_numpy(f) -> np.ndarray:
     """A scalar field's values, at any size (Taichi's own where its dispatch fits)."""
     if fits(math.prod(f.shape)):
         return f.to_numpy()
+    _scalar(f)
     out = np.empty(f.shape, dtype=to_numpy_type(f.dtype))
     copy_out(f, out)
     return out
 
 
 def from_numpy(f, a: np.ndarray) -> None:
+    """f = a, at any size; a must have f's shape (as Taichi's own requires)."""
     if fits(math.prod(f.shape)):
         f.from_numpy(a)
-    else:
-        copy_in(f, np.ascontiguousarray(a, dtype=to_numpy_type(f.dtype)))
+        return
+    _scalar(f)
+    if tuple(np.shape(a)) != tuple(f.shape):
+        raise ValueError(f"from_numpy: an array of shape {np.shape(a)} for a field of shape {tuple(f.shape)}")
+    copy_in(f, np.ascontiguousarray(a, dtype=to_numpy_type(f.dtype)))
+
+
+def _scalar(f) -> None:
+    if not isinstance(f, ti.ScalarField):
+        raise TypeError(f"the chunked copies take scalar fields, not {type(f).__name__}")
 
 
 def plain_fields(obj, prefix: str) -> dict:

@@ -16,9 +16,12 @@ Imports nothing of the package: it must load before Taichi does.
 import signal
 
 _signum = 0
+_caught = False  # catch() was called: this process is the command, which stops at the first signal
 
 
 def catch() -> None:
+    global _caught
+    _caught = True
     for s in (signal.SIGINT, signal.SIGTERM):
         signal.signal(s, _note)
 
@@ -34,10 +37,20 @@ def pending() -> int:
     return _signum
 
 
-def check() -> None:
-    """Raise KeyboardInterrupt if a signal came, even one something swallowed."""
+def note(signum: int) -> None:
+    """A signal another handler took (the Checkpointer's), so that the
+    command's exit code names it. Only in the command: a Python session goes
+    on after an interrupted run, and its next run must not stop at once."""
+    global _signum
+    if _caught:
+        _signum = signum
+
+
+def check(context: str = "") -> None:
+    """Raise KeyboardInterrupt if a signal came, even one something swallowed;
+    its message, "interrupted (SIGINT) " + context, says where and what was saved."""
     if _signum:
-        raise KeyboardInterrupt
+        raise KeyboardInterrupt(f"interrupted ({name()}) {context}" if context else "")
 
 
 def name(default: int = signal.SIGINT) -> str:

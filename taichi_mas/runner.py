@@ -99,13 +99,8 @@ def save_snapshots(path: Path, sim: Simulation, snaps: dict) -> None:
     )
 
 
-def run_scenario(sc: cfg.Scenario, out: str | Path | None = None, quiet: bool = False,
-                 render: bool | None = None, extra_trackers=(), label: str | None = None,
-                 checkpoint: bool = False, resume: dict | None = None) -> Result:
-    """Simulate sc; with `out`, write series.csv, summary.json, snapshots.npz
-    (and the animation when render is on). checkpoint: save the run's state
-    to out every run.checkpoint_every seconds and on SIGINT or SIGTERM
-    (taichi_mas/checkpoint.py); resume: a checkpoint's payload to go on from."""
+def _set_up(sc, out, quiet, render, extra_trackers, label, checkpoint, resume):
+    """The Simulation of run_scenario and its trackers, the Checkpointer last."""
     sim = Simulation(sc)
     if out is not None:
         keep_source(sc, Path(out))  # plot, compare and --resume of out need nothing outside it
@@ -128,16 +123,38 @@ def run_scenario(sc: cfg.Scenario, out: str | Path | None = None, quiet: bool = 
                  "fast_math": current().fast_math, "engine": sim.engine}
         extra["render"] = frames is not None
 
-        ck = ckpt.Checkpointer(Path(out), sc.run.checkpoint_every, list(trackers), extra, n_updates=update_count(sim))
+        ck = ckpt.Checkpointer(Path(out), sc.run.checkpoint_every, list(trackers), extra, n_updates=update_count(sim),
+                               saved_n=None if resume is None else resume["n"])
         trackers.append(ck)  # last: the others have handled a stop before it is saved
+    return sim, trackers, snaps, frames, ck
+
+
+def run_scenario(sc: cfg.Scenario, out: str | Path | None = None, quiet: bool = False,
+                 render: bool | None = None, extra_trackers=(), label: str | None = None,
+                 checkpoint: bool = False, resume: dict | None = None) -> Result:
+    """Simulate sc; with `out`, write series.csv, summary.json, snapshots.npz
+    (and the animation when render is on). checkpoint: save the run's state
+    to out every run.checkpoint_every seconds and on SIGINT or SIGTERM
+    (taichi_mas/checkpoint.py); resume: a checkpoint's payload to go on from."""
+    left = "nothing was saved"
+    if resume is not None and out is not None:
+        left = (f"{ckpt.path_in(Path(out))} holds the run at step {resume['n']:,}; resume with: "
+                f"taichi-mas run --resume {Path(out).resolve()}")
+    try:
+        sim, trackers, snaps, frames, ck = _set_up(sc, out, quiet, render, extra_trackers, label, checkpoint, resume)
+        interrupt.check("before the first step; " + left)  # one that came during the set-up, even if swallowed
+    except KeyboardInterrupt as e:
+        raise KeyboardInterrupt(str(e) or f"interrupted ({interrupt.name()}) before the first step; {left}") from None
     t0 = time.perf_counter()
     def load_checkpoint():
         ckpt.restore(sim, trackers, resume)
-    interrupt.check()  # one that came during the set-up, even if swallowed
     try:
         sim.run(trackers, restore=load_checkpoint if resume is not None else None)
-    except BaseException:  # KeyboardInterrupt too
+    except BaseException as e:  # KeyboardInterrupt too
         next(t for t in trackers if isinstance(t, Progress)).end()  # the bar's line ends before the message
+        if isinstance(e, KeyboardInterrupt) and not str(e):  # before the Checkpointer took the signals, or none
+            raise KeyboardInterrupt(f"interrupted ({interrupt.name()}) at step {sim.n:,} of {sim.n_total:,}; "
+                                    + (ck.what_is_saved() if ck is not None else left)) from None
         raise
     finally:
         if ck is not None:
@@ -170,7 +187,8 @@ def run_scenario(sc: cfg.Scenario, out: str | Path | None = None, quiet: bool = 
                 ck.done()  # only now: a failure while writing leaves the checkpoint to resume from
         return res
     except KeyboardInterrupt:
-        raise KeyboardInterrupt(f"interrupted ({interrupt.name()}) while the results were written to {out}; "
+        raise KeyboardInterrupt(f"interrupted ({interrupt.name()}) while the results were written"
+                                + (f" to {out}" if out is not None else "") + "; "
                                 + (ck.what_is_saved() if ck is not None else "nothing was saved")) from None
 
 

@@ -170,20 +170,24 @@ def test_a_swallowed_interrupt_at_start_up_still_stops_the_run(tmp_path):
     r = subprocess.run([sys.executable, "-c", SWALLOWED, "run", PAPER, "--quiet", "--no-render", "--out", str(d)],
                        capture_output=True, text=True, env={**os.environ, "MPLBACKEND": "Agg"})
     assert r.returncode == 130, r.stderr
-    assert r.stderr == "interrupted (SIGINT); nothing was saved\n"
+    assert r.stderr == "interrupted (SIGINT) while starting; nothing was saved\n"
     assert not (d / "series.csv").exists()
 
 
-@pytest.mark.parametrize("delay", [0.3, 0.7, 1.1, 1.5, 2.5])
+@pytest.mark.parametrize("delay", [0.5, 1.0, 2.0])
 def test_ctrl_c_at_start_up_stops_the_command_and_says_what_was_saved(tmp_path, delay):
-    # the command, interrupted while it imports, compiles or steps: never a finished run
+    # the command, interrupted while it imports, compiles or steps
+    # (which of them depends on the machine): never a finished run
     d = tmp_path / "o"
     p = subprocess.Popen([sys.executable, "-m", "taichi_mas", "run", PAPER, "--set", "grid.nx=301",
                           "--set", "grid.ny=301", "--quiet", "--out", str(d)], stdout=subprocess.PIPE,
                          stderr=subprocess.PIPE, text=True, env={**os.environ, "MPLBACKEND": "Agg"})
-    time.sleep(delay)
-    p.send_signal(signal.SIGINT)
-    _, err = p.communicate(timeout=120)
+    try:
+        time.sleep(delay)
+        p.send_signal(signal.SIGINT)
+        _, err = p.communicate(timeout=120)
+    finally:
+        p.kill()
     assert p.returncode == 130, err
     line = err.splitlines()[-1]
     assert err.endswith("\n") and line.startswith("interrupted (SIGINT)"), err

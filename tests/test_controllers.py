@@ -8,6 +8,7 @@ may get wrong: each mistake stops the run naming the controller, the
 member, the time and the array.
 """
 
+import json
 import subprocess
 import sys
 import textwrap
@@ -210,20 +211,26 @@ def test_unknown_params_are_refused_naming_the_key(tmp_path):
         Simulation(config.load(PAPER, QUIET + [f"control.controller={path}:Held", "control.params.gian=0.05"]))
 
 
-MINE = '''from taichi_mas.laws import CVT
+MINE = '''import os
+import signal
+
+from taichi_mas.laws import CVT
 
 
 class Mine(CVT):
-    """the CVT law under a name of the user's"""
+    """the CVT law under a name of the user's; at step 500 it presses Ctrl-C (once: a resumed run is past it)"""
+
+    def update(self, obs):
+        if obs.step == 500:
+            os.kill(os.getpid(), signal.SIGINT)
+        return super().update(obs)
 '''
 
 
-def test_a_run_keeps_its_controller_file_for_plot_compare_and_resume_from_anywhere(tmp_path):
-    # the run is made in the law's folder; everything after it from another
-    # folder, with the law's file gone: the run folder's copy serves
+def test_a_run_keeps_its_controller_file_for_resume_from_anywhere(tmp_path):
+    # the run is made in the law's folder; the rest from another folder,
+    # with the law's file gone: the run folder's copy serves
     import os
-    import signal
-    import time
     from pathlib import Path
 
     work, elsewhere = tmp_path / "work", tmp_path / "elsewhere"
@@ -233,31 +240,29 @@ def test_a_run_keeps_its_controller_file_for_plot_compare_and_resume_from_anywhe
     (work / "my_scenario.toml").write_text(Path(PAPER).read_text())
     env = {**os.environ, "MPLBACKEND": "Agg"}
     cli = [sys.executable, "-m", "taichi_mas.cli"]
-    keys = ["--set", "control.controller=my_law.py:Mine", "--set", "grid.nx=101", "--set", "grid.ny=101",
-            "--set", "time.T=4", "--set", "run.checkpoint_every=0.2", "--no-render", "--quiet"]
-    p = subprocess.Popen([*cli, "run", "my_scenario.toml", *keys, "--out", "out"], cwd=work, env=env,
-                         stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
-    t0 = time.monotonic()
-    while not (work / "out" / "checkpoint.pkl").exists() and p.poll() is None and time.monotonic() - t0 < 120:
-        time.sleep(0.02)
-    p.send_signal(signal.SIGINT)
-    _, err = p.communicate(timeout=120)
-    assert p.returncode == 130, err
-    hint = err.strip().splitlines()[-1].split("resume with: ")[1]
-    (work / "my_law.py").unlink()
+    keys = ["--set", "control.controller=my_law.py:Mine", "--set", "time.T=2", "--set", "run.checkpoint_every=0",
+            "--no-render", "--quiet"]
+    r = subprocess.run([*cli, "run", "my_scenario.toml", *keys, "--out", "out"], cwd=work, env=env,
+                       capture_output=True, text=True)
+    assert r.returncode == 130, r.stderr
+    hint = r.stderr.strip().splitlines()[-1].split("resume with: ")[1]
     assert hint.startswith("taichi-mas run --resume /"), hint  # a command that holds from any folder
+    (work / "my_law.py").unlink()
+    run_dir = work / "out"
+    copy = run_dir / "controller" / "my_law.py"
+    assert copy.read_text() == MINE
+    # a copy changed since the run is refused in one line, naming it and the record of its hash
+    copy.write_text(MINE + "# edited\n")
+    r = subprocess.run([*cli, *hint.split()[1:]], cwd=elsewhere, env=env, capture_output=True, text=True)
+    assert r.returncode == 2 and len(r.stderr.strip().splitlines()) == 1, r.stderr
+    assert f"{copy}: changed since the run" in r.stderr and "source.json" in r.stderr
+    copy.write_text(MINE)
     r = subprocess.run([*cli, *hint.split()[1:]], cwd=elsewhere, env=env, capture_output=True, text=True)
     assert r.returncode == 0, r.stderr
-    run_dir = work / "out"
-    assert (run_dir / "controller" / "my_law.py").read_text() == MINE
+    assert json.loads((run_dir / "controller" / "source.json").read_text())["from"] == str((work / "my_law.py").resolve())
     for args in (["plot", str(run_dir)], ["compare", str(run_dir), str(run_dir), "--out", str(elsewhere / "cmp")]):
         r = subprocess.run([*cli, *args], cwd=elsewhere, env=env, capture_output=True, text=True)
         assert r.returncode == 0, (args, r.stderr)
-    # a copy changed after the run is refused in one line, naming the file and the hash's record
-    (run_dir / "controller" / "my_law.py").write_text(MINE + "# edited\n")
-    r = subprocess.run([*cli, "plot", str(run_dir)], cwd=elsewhere, env=env, capture_output=True, text=True)
-    assert r.returncode != 0 and len(r.stderr.strip().splitlines()) == 1, r.stderr
-    assert "my_law.py: changed since the run" in r.stderr and "source.json" in r.stderr
 
 
 def test_the_figures_of_a_run_with_a_law_of_its_own_name_the_law_not_the_paper(tmp_path, monkeypatch):

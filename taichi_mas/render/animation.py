@@ -241,7 +241,7 @@ class FrameRecorder(Tracker):
         frame = raster.Frame(t=t, pos=fields.to_numpy(st.pos)[0, :self.n_robots].copy(),
                              obstacles=obstacle_positions(self.sc, t), sources=source_positions(self.sc, t),
                              step=sim.n, sensors=mobile.positions(st) if st.moving_sensors else None)
-        view = self.rnd.view.to_numpy()
+        view = fields.to_numpy(self.rnd.view)
         if self.norm is None:
             self.max_abs = max(self.max_abs, self.rnd.view_max_abs())
         self.waiting.append((frame, self.trail_n, view))
@@ -331,7 +331,7 @@ class FrameRecorder(Tracker):
     def _draw(self, frame, n_trail, view):
         t0 = time.perf_counter()
         if view is not None:
-            self.rnd.view.from_numpy(view)
+            fields.from_numpy(self.rnd.view, view)
         frame.trails = [self.trail[r, :n_trail] for r in range(self.n_robots)]
         im = self.rnd.draw_image(self.scene, frame)
         dt = time.perf_counter() - t0

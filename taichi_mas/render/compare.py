@@ -12,7 +12,7 @@ from __future__ import annotations
 import json
 from pathlib import Path
 
-from .figures import fig_safe, fig_sensor_sum, load_run
+from .figures import SAFE_TITLE, SUM_TITLE, fig_safe, fig_sensor_sum, load_run
 
 COLOURS = ("#c0392b", "#1e8449", "#7d3c98", "#2471a3", "#ca6f1e", "#555555")
 LINES = ("-", "--", "-.", ":")
@@ -74,8 +74,8 @@ def compare(runs: dict, out: Path) -> list[Path]:
     styles = {k: (f"{k} ({law_of(r.summary)})", COLOURS[i % len(COLOURS)], LINES[i // len(COLOURS) % len(LINES)])
               for i, (k, r) in enumerate(runs.items())}
     out = Path(out)
-    paths = [fig_sensor_sum(runs, out / "sensor_sum.png", styles, title="Sum of the sensor readings"),
-             fig_safe(runs, out / "safe.png", styles, title="Sensors in the safe band")]
+    paths = [fig_sensor_sum(runs, out / "sensor_sum.png", styles, title=SUM_TITLE),
+             fig_safe(runs, out / "safe.png", styles, title=SAFE_TITLE)]
     rows = {k: {"dir": str(r.dir), "law": law_of(r.summary),
                 **{h: f(r.summary) for h, f, _ in COLUMNS}} for k, r in runs.items()}
     (out / "compare.json").write_text(json.dumps(rows, indent=2) + "\n")

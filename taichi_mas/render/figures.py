@@ -24,7 +24,6 @@ from pathlib import Path
 import numpy as np
 
 from .. import config as cfg, runtime
-from ..controllers import use_kept_source
 from ..layouts import group_points, obstacle_positions, sensor_positions, source_positions
 from ..metrics import read_series
 from . import colormap as cm, raster
@@ -36,6 +35,8 @@ MODE_STYLE = {"cvt": ("CVT (moving robots)", "#c0392b", "-"),
               "uniform": ("uniform (robots stay)", "#2471a3", "--"),
               "uncontrolled": ("uncontrolled (no release)", "#555555", ":")}
 DPI = 110
+# the neutral titles of the two figures a run shares with others (plot of one run, compare)
+SUM_TITLE, SAFE_TITLE = "Sum of the sensor readings", "Sensors in the safe band"
 
 
 @dataclass
@@ -99,7 +100,6 @@ def load_run(d: Path) -> RunFiles:
         if not (d / name).exists():
             raise FileNotFoundError(f"{d}: no {name}; run `taichi-mas run CONFIG --out {d}` first")
     summary = json.loads((d / "summary.json").read_text())
-    use_kept_source(d)  # a controller file is read from the run's own copy
     sc = scenario_from_summary(summary, d / "summary.json")
     snaps = None
     if (d / "snapshots.npz").exists():
@@ -129,10 +129,10 @@ def plot_dir(d: Path) -> list[Path]:
                  fig_obstacle_distance(main, d / "fig06_obstacle_distance.png", paper),
                  fig_trajectories(main, d / "fig07_trajectories.png", paper),
                  fig_sensor_sum(runs, d / "fig08_sensor_sum.png", styles,
-                                _title(8, "Evolution of the amount of pollutants", paper, "Sum of the sensor readings")),
+                                _title(8, "Evolution of the amount of pollutants", paper, SUM_TITLE)),
                  fig_voronoi(main, d / "fig09_voronoi.png", paper),
                  fig_safe(runs, d / "fig10_safe.png", styles,
-                          _title(10, "Comparison of two robot deployment methods", paper, "Sensors in the safe band")),
+                          _title(10, "Comparison of two robot deployment methods", paper, SAFE_TITLE)),
                  fig_ledger(main, d / "fig11_ledger.png", paper)):
         if path is not None:
             out.append(path)

@@ -45,7 +45,7 @@ from PIL import Image
 from . import colormap as cm
 from . import text as tx
 from ..boundary import segment_lines
-from ..fields import copy_in, copy_out, fill
+from ..fields import copy_in, copy_out, fill, from_numpy
 from ..layouts import sensor_positions
 from ..runtime import cache, llvm_backend
 from .layout import Layout, grid_step, robot_radius_px, z_ticks
@@ -124,7 +124,12 @@ class Renderer:
         fill(self.zkey, (1 << ZMAX_SHIFT) if self.key64 else NONE32)
         fill(self.ztri, NONE32)
         self._labels_key = None
-        self.params = FrameParams.field(shape=())  # written by _set_params when its inputs change
+        # in a tree of its own: its 8-byte members never follow 4-byte elements (fields.py);
+        # written by _set_params when its inputs change
+        fb = ti.FieldsBuilder()
+        self.params = FrameParams.field()
+        fb.place(*self.params.field_dict.values())
+        self._params_tree = fb.finalize()
         self._params_key = None
         self.mesh_h = ti.field(ti.f32, shape=(self.mx, self.my))
         self.mesh_s = ti.field(ti.f32, shape=(self.mx, self.my, 3))
@@ -147,12 +152,12 @@ class Renderer:
         if rho.ndim != 2 or rho.shape[0] < 2 or rho.shape[1] < 2:
             raise ValueError(f"the field must be (nx, ny) with nx, ny >= 2, got shape {rho.shape}")
         if rho.shape == (self.nvx, self.nvy):
-            self.view.from_numpy(rho.astype(np.float32))
+            from_numpy(self.view, rho.astype(np.float32))
             return
         src = self._src.get(rho.shape)
         if src is None:
             src = self._src[rho.shape] = ti.field(ti.f64, shape=(1, 1) + rho.shape)
-        src.from_numpy(rho[None, None])
+        from_numpy(src, rho[None, None])
         resample_field(src, 0, 0, rho.shape[0], rho.shape[1], self.view, self.nvx, self.nvy)
 
     def resample(self, rho_field, b: int, parity: int) -> None:
@@ -214,7 +219,7 @@ class Renderer:
         zt = [lay.z_half * float(norm(v)) for v in z_ticks(norm)][:N_Z_LEVELS]
         # mesh lines where a cell spans at least 5 pixels on screen
         lines = s3 * min(lay.Lx / (self.mx - 1), lay.Ly / (self.my - 1)) >= 5.0 and self.mesh_lines
-        self.params[None] = FrameParams(
+        write_params(self.params, FrameParams(
             map_x0=mx0, map_y0=my0, map_scale=s, lx=lay.Lx, ly=lay.Ly, voronoi_half_width=0.6 * lay.ui,
             colourbar_x0=cbx0, colourbar_x1=cbx1, colourbar_y0=cby0, colourbar_y1=cby1,
             logarithmic=int(norm.linthresh > 0), vmax=norm.vmax, linthresh=norm.linthresh, log_scale=norm.log_scale,
@@ -222,7 +227,7 @@ class Renderer:
             z_half=lay.z_half, depth_min=dmin, depth_max=dmax, back_walls=lay.back_walls(),
             grid_step=grid_step(max(lay.Lx, lay.Ly)),
             z_levels=zt + [0.0] * (N_Z_LEVELS - len(zt)), n_z_levels=len(zt),
-            light=lay.light(), ambient=self.ambient, diffuse=self.diffuse, mesh_lines=int(lines))
+            light=lay.light(), ambient=self.ambient, diffuse=self.diffuse, mesh_lines=int(lines)))
         self._params_key = key
 
     # drawing options (tests switch them off to see bare colours)
@@ -339,6 +344,12 @@ class Renderer:
             discs.append(np.array([[p[0], p[1], robot_radius_px(lay, len(pos)), 1.4 * ui, c, dark, L_ROBOT]]))
         return tuple(np.vstack(rows) if rows else np.zeros((0, self.COLUMNS[name]))
                      for name, rows in (("discs", discs), ("rings", rings), ("segs", segs)))
+
+
+@ti.kernel
+def write_params(frame: ti.template(), fp: FrameParams):
+    """frame[None] = fp in one launch (a struct written from Python goes member by member)."""
+    frame[None] = fp
 
 
 def get_renderer(width: int, height: int, nvx: int, nvy: int) -> Renderer:

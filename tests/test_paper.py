@@ -144,3 +144,16 @@ def test_make_demo_rewrites_the_committed_renders_byte_for_byte(tmp_path):
     made = {str(p.relative_to(tmp_path)) for p in (tmp_path / "renders").rglob("*") if p.is_file()}
     assert made - set(tracked) == {f"renders/paper_icma05/{k}/run_info.json"
                                    for k in ("cvt", "uniform", "uncontrolled", "cvt_no_obstacle")}
+
+
+def test_the_large_config_s_robots_dodge_its_obstacles():
+    # configs/large_4096.toml's robots and obstacles on a 512^2 field (the
+    # avoidance does not depend on the grid; the full size is measured in its
+    # comments): no robot inside an obstacle, no unavoidable step
+    from taichi_mas import metrics
+    from taichi_mas.simulation import Simulation
+
+    sc = config.load("configs/large_4096.toml", ["grid.nx=512", "grid.ny=512", "render.enabled=false"])
+    s = metrics.summarize(Simulation(sc).run().series(0), sc)
+    assert min(s["min_obstacle_distance"]) > 0 and s["unavoidable_collision_steps"] == 0
+    assert s["t_safe_90"] == 0.0  # never below 90 % safe: nothing to recover from

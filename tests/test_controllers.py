@@ -241,7 +241,7 @@ def test_a_run_keeps_its_controller_file_for_resume_from_anywhere(tmp_path):
     env = {**os.environ, "MPLBACKEND": "Agg"}
     cli = [sys.executable, "-m", "taichi_mas.cli"]
     keys = ["--set", "control.controller=my_law.py:Mine", "--set", "time.T=2", "--set", "run.checkpoint_every=0",
-            "--no-render", "--quiet"]
+            "--set", "render.snapshots=[]", "--no-render", "--quiet"]
     r = subprocess.run([*cli, "run", "my_scenario.toml", *keys, "--out", "out"], cwd=work, env=env,
                        capture_output=True, text=True)
     assert r.returncode == 130, r.stderr
@@ -269,7 +269,7 @@ def test_the_figures_of_a_run_with_a_law_of_its_own_name_the_law_not_the_paper(t
     from taichi_mas.render import figures
     from taichi_mas.runner import run_scenario
 
-    sc = config.load(PAPER, QUIET + ["time.T=1.0"] + CVT)
+    sc = config.load(PAPER, QUIET + ["time.T=1.0", "render.snapshots=[0.6, 1.0]"] + CVT)  # a frame, the cells
     run_scenario(sc, tmp_path, quiet=True, render=False)
     seen, real = [], figures._save
 

@@ -15,8 +15,9 @@ N_Z_LEVELS = 8  # room for the back walls' z levels (layout.z_ticks gives 3 or 5
 @ti.dataclass
 class FrameParams:
     """What the kernels of a frame read, by name: one element of a 0-d field
-    (Renderer.params), written when the layout or the colour range changes,
-    and read by each kernel as ``fp = frame[None]``. Not a kernel argument:
+    (Renderer.params), written by one launch (raster.write_params) when the
+    layout or the colour range changes, and read by each kernel as
+    ``fp = frame[None]``. Not an argument of every kernel:
     Taichi packs a struct argument member by member in Python at every
     launch, about 0.9 ms for these 40 members against 0.04 ms for a field,
     which made a 512 x 256 frame 3.5 times slower. Every member is 8 bytes,

@@ -179,7 +179,8 @@ def _each(f: ti.template(), a: ti.template(), op: ti.template(), value):
             _at(f, a, op, value, idx)
     else:
         for c in range(ti.static(threads(n))):
-            for e in range(c * k, ti.min(c * k + k, n)):
+            lo, hi = chunk(c, n)
+            for e in range(lo, hi):
                 _at(f, a, op, value, element(f, e))
 
 
@@ -197,7 +198,7 @@ def set_all(f: ti.template(), value):
 
 @ti.kernel
 def fill(f: ti.template(), value: ti.i64):
-    _each(f, f, FILL, value)
+    set_all(f, value)
 
 
 @ti.kernel
@@ -208,7 +209,7 @@ def copy_out(f: ti.template(), out: ti.types.ndarray()):
 
 @ti.kernel
 def copy_in(f: ti.template(), a: ti.types.ndarray()):
-    _each(f, a, IN, 0)
+    load(f, a)
 
 
 def to_numpy(f) -> np.ndarray:

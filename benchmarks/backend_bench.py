@@ -91,7 +91,7 @@ def measure_substep(n: int, repeats: int) -> dict:
 
     def passes():
         for m in range(k):
-            engine.substep_parallel(st, m % 2, 0.0)
+            engine.substep_parallel(st, m % 2, 0.0, 0)
 
     passes()
     s = _best(passes, repeats)

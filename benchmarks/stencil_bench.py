@@ -97,7 +97,7 @@ def measure_stencil(n: int, precision: str = "f32", n_sub: int = 1, rounds: int 
         "numpy": (1, lambda: numpy_substep(a, b, cx, cy)),
         "npcopy": (1, lambda: np.copyto(b, a)),
         "copy": (n_sub, lambda: [stencil.copy_field(st, s % 2) for s in range(n_sub)]),
-        "plain": (n_sub, lambda: [engine.substep_parallel(st, s % 2, s * dt_s) for s in range(n_sub)]),
+        "plain": (n_sub, lambda: [engine.substep_parallel(st, s % 2, s * dt_s, 0) for s in range(n_sub)]),
         "fast": (n_sub, lambda: stencil.advance_field(st, 0, 0.0, n_sub, dt_s, max_fused=1)),
     }
     if n_sub > 1:

@@ -102,10 +102,26 @@ def read_sensors(st: ti.template(), b, s0, s1, n, p):
     n_below = 0
     for s in range(s0, s1):
         r = read_sensor(st, b, s, n, p, sd)
-        s_sum += r
-        n_safe += is_safe(r, lo, hi)
-        n_below += is_below(r, lo)
+        s_sum, n_safe, n_below = add_reading(s_sum, n_safe, n_below, r, lo, hi)
     return s_sum, n_safe, n_below
+
+
+@ti.func
+def sum_readings(st: ti.template(), b, s0, s1):
+    """What read_sensors returns, from the readings already taken (st.reading)."""
+    lo = st.par[b].safe_min
+    hi = st.par[b].safe_max
+    s_sum = ti.f64(0.0)
+    n_safe = 0
+    n_below = 0
+    for s in range(s0, s1):
+        s_sum, n_safe, n_below = add_reading(s_sum, n_safe, n_below, ti.cast(st.reading[b, s], ti.f64), lo, hi)
+    return s_sum, n_safe, n_below
+
+
+@ti.func
+def add_reading(s_sum, n_safe, n_below, r, lo, hi):
+    return s_sum + r, n_safe + is_safe(r, lo, hi), n_below + is_below(r, lo)
 
 
 @ti.func

@@ -183,40 +183,27 @@ def diffuse_node(rho: ti.template(), par: ti.template(), bc: ti.template(), b, p
 
 @ti.func
 def diffuse_row(rho: ti.template(), par: ti.template(), bc: ti.template(), b, p, i):
-    """Row i of one substep: rho[b, 1-p, i, :] from rho[b, p, :, :].
-
-    Returns sum_j w_ij rho[b, p, i, j] in f64, the row's share of the
-    trapezoid mass before the substep (hx*hy applied by the caller): the
-    values are in registers anyway, so the mass costs no second pass.
-    """
+    """Row i of one substep: rho[b, 1-p, i, :] from rho[b, p, :, :]."""
     real = rho.dtype
     nx = ti.static(rho.shape[2])
     ny = ti.static(rho.shape[3])
     q = 1 - p
     cx, cy, im, ip = row_terms(rho, par, b, i)
-    mass = ti.f64(0.0)
     if i == 0 or i == nx - 1:
         for j in range(1, ny - 1):
             c = rho[b, p, i, j]
-            mass += ti.cast(c, ti.f64)
             rho[b, q, i, j] = x_side_node(par, bc, b, i, j, nx, c, rho[b, p, im, j], rho[b, p, ip, j],
                                           rho[b, p, i, j - 1], rho[b, p, i, j + 1], cx, cy, real)
     else:
-        zero = ti.cast(0.0, real)
         for j in range(1, ny - 1):
             c = rho[b, p, i, j]
-            mass += ti.cast(c, ti.f64)
             rho[b, q, i, j] = interior_node(c, rho[b, p, im, j], rho[b, p, ip, j], rho[b, p, i, j - 1],
                                             rho[b, p, i, j + 1], cx, cy)
     for e in ti.static(range(2)):  # the two y-ends of the row
         j = 0 if e == 0 else ny - 1
         jn = 1 if e == 0 else ny - 2
-        mass += 0.5 * ti.cast(rho[b, p, i, j], ti.f64)
         rho[b, q, i, j] = y_end_node(par, bc, b, e, rho[b, p, i, j], rho[b, p, im, j], rho[b, p, ip, j],
                                      rho[b, p, i, jn], cx, cy, i, nx, ny, real)
-    if i == 0 or i == nx - 1:
-        mass *= 0.5
-    return mass
 
 
 # --- the ledger's boundary term (docs/model.md §13) ----------------------------------
@@ -339,16 +326,40 @@ def splat(rho: ti.template(), par: ti.template(), bc: ti.template(), b, q, x, y,
             rho[b, q, ii, jj] += ti.cast(amount * wgt / area, real)
 
 
+MASS_LANES = 8  # partial sums of a row's mass (row_mass): one per node of a block of 8
+
+
 @ti.func
-def row_mass(rho: ti.template(), b, p, i) -> ti.f64:
-    """sum_j w_ij rho_ij over row i, in f64 (hx*hy applied by the caller)."""
-    nx = ti.static(rho.shape[2])
-    ny = ti.static(rho.shape[3])
-    s = ti.f64(0.0)
-    for j in range(1, ny - 1):
-        s += ti.cast(rho[b, p, i, j], ti.f64)
-    s += 0.5 * (ti.cast(rho[b, p, i, 0], ti.f64) + ti.cast(rho[b, p, i, ny - 1], ti.f64))
-    if i == 0 or i == nx - 1:
+def row_mass(f: ti.template(), b, p, r, edge) -> ti.f64:
+    """sum_j w_j f[b, p, r, j] over one row, in f64: the row's share of the
+    trapezoid mass (docs/model.md §10; hx*hy applied by the caller, edge the
+    x-side rows i = 0 and nx-1, which weigh half).
+
+    Every driver but the GPU's sums a row in this one order: node j = 1 + 8m
+    + e into partial sum e, the 8 partial sums combined in a fixed tree, then
+    the nodes left over one by one, then the two y-ends at weight 1/2. Eight
+    independent sums let the core add them side by side: one running sum
+    waits out the latency of every add, and held the parallel driver's row of
+    a 4096^2 field at a third of memory speed. The order is fixed at compile
+    time, so a row's mass is the same in a batch or alone, in any kernel that
+    calls this: the stencil passes sum the rows they have just read, while
+    they are in cache (f may be a flat row view, f[0, 0, row, j], as in
+    stencil.py).
+    """
+    ny = ti.static(f.shape[3])
+    L = ti.static(MASS_LANES)
+    nb = ti.static((ny - 2) // L)
+    # clamped, a row the compiler can prove inside f: it then loads a block
+    # of 8 as one vector (2.4x faster at 4096^2; for r in range, a no-op)
+    r = ti.min(ti.max(r, 0), ti.static(f.shape[0] * f.shape[1] * f.shape[2] - 1))
+    acc = ti.Vector([0.0 for _ in ti.static(range(L))], dt=ti.f64)
+    for m in range(nb):
+        acc += ti.Vector([ti.cast(f[b, p, r, 1 + m * L + e], ti.f64) for e in ti.static(range(L))])
+    s = ((acc[0] + acc[1]) + (acc[2] + acc[3])) + ((acc[4] + acc[5]) + (acc[6] + acc[7]))
+    for e in ti.static(range((ny - 2) % L)):
+        s += ti.cast(f[b, p, r, 1 + nb * L + e], ti.f64)
+    s += 0.5 * (ti.cast(f[b, p, r, 0], ti.f64) + ti.cast(f[b, p, r, ny - 1], ti.f64))
+    if edge:
         s *= 0.5
     return s
 

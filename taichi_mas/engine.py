@@ -165,9 +165,10 @@ def write_row(st: ti.template(), b, row, n, mass, s_sum, n_safe, n_below):
 
 @ti.func
 def field_mass(st: ti.template(), b, p):
+    """The trapezoid mass of rho[b, p], row by row in one thread (the fused driver)."""
     m = ti.f64(0.0)
     for i in range(st.nx):
-        m += diffusion.row_mass(st.rho, b, p, i)
+        m += diffusion.row_mass(st.rho, b, p, i, i == 0 or i == st.nx - 1)
     return m * st.par[b].hx * st.par[b].hy
 
 
@@ -281,13 +282,15 @@ def close_robot(st: ti.template(), b, r):
 
 
 @ti.kernel
-def close_step_parallel(st: ti.template()):
-    """close_step for every member, the rows' inflows added in row order."""
+def close_step_parallel(st: ti.template(), row: ti.i32):
+    """close_step for every member, the rows' inflows added in row order;
+    the mass column of the row, from the rows' shares its first substep summed."""
     for b in range(st.B):
         inflow = ti.f64(0.0)
         for i in range(st.nx):
             inflow += st.flux_row[b, i]
         close_step(st, b, inflow)
+        mass_column(st, b, row)
     for b, r in ti.ndrange(st.B, st.n_robots):
         close_robot(st, b, r)
 
@@ -322,12 +325,36 @@ def robot_step(st: ti.template(), b, r, n):
 
 # --- the parallel driver ----------------------------------------------------------
 
+READ_TILE = 32  # nodes a side of the tiles of read_order
+
+
+def read_order(ij: np.ndarray) -> np.ndarray:
+    """The order in which read_parallel takes the readings: by tiles of
+    READ_TILE x READ_TILE nodes (rows of tiles, then along j), inside a tile
+    by node (i, then j), ties in sensor order. A tile's nodes lie on few
+    rows of the field, and its sensors' entries (their nodes, their
+    readings) on few lines of memory, whichever way the sensors are
+    numbered: by rows only, the readings of a layout numbered along x first
+    were written 1,024 entries apart, one cache line each."""
+    i, j = ij[:, 0], ij[:, 1]
+    return np.lexsort((np.arange(len(ij)), j, i, j // READ_TILE, i // READ_TILE)).astype(np.int32)
+
+
 @ti.kernel
 def read_parallel(st: ti.template(), n: ti.i32, p: ti.i32):
-    """Item 1, and the cell update of item 2 when due."""
+    """Item 1: every reading, then per sensor block its sums.
+
+    The readings are taken in st.read_order (:func:`read_order`), tile by
+    tile of the field: in sensor order a layout numbered along x first
+    (every stride-th node) jumps a whole row of the field from one sensor
+    to the next. The sums then run over the readings in sensor order, block
+    by block, as before: the same numbers, bit for bit.
+    """
     for b, blk in ti.ndrange(st.B, st.n_blocks):
-        s_sum, n_safe, n_below = cells.read_sensors(st, b, blk * st.block,
-                                                    ti.min((blk + 1) * st.block, st.n_sensors), n, p)
+        for k in range(blk * st.block, ti.min((blk + 1) * st.block, st.n_sensors)):
+            cells.read_sensor(st, b, st.read_order[k], n, p, st.par[b].noise_std)
+    for b, blk in ti.ndrange(st.B, st.n_blocks):
+        s_sum, n_safe, n_below = cells.sum_readings(st, b, blk * st.block, ti.min((blk + 1) * st.block, st.n_sensors))
         st.block_sum[b, blk] = s_sum
         st.block_safe[b, blk] = n_safe
         st.block_below[b, blk] = n_below
@@ -364,10 +391,18 @@ def cells_parallel(st: ti.template(), n: ti.i32):
 
 
 @ti.kernel
-def record_parallel(st: ti.template(), n: ti.i32, p: ti.i32, row: ti.i32):
-    """Items 3-4: release rates and the row (the sums combined in order)."""
+def record_parallel(st: ti.template(), n: ti.i32, p: ti.i32, row: ti.i32, last: ti.i32):
+    """Items 3-4: release rates and the row (the sums combined in order).
+
+    The mass column of a step that goes on is the first substep's: that
+    pass reads rho(t_n) anyway and sums each row's mass on the way
+    (stencil.advance_field with mass=True), and close_step_parallel writes
+    the column. Only the observation after the last step (last = 1), which
+    no pass follows, reads the field for its mass here.
+    """
     for b, i in ti.ndrange(st.B, st.nx):
-        st.mass_row[b, i] = diffusion.row_mass(st.rho, b, p, i)
+        if last:
+            st.mass_row[b, i] = diffusion.row_mass(st.rho, b, p, i, i == 0 or i == st.nx - 1)
         st.flux_row[b, i] = 0.0  # the substeps of step n add theirs (close_step_parallel)
     for b in range(st.B):
         release_on = releasing(st, b, n)
@@ -381,11 +416,19 @@ def record_parallel(st: ti.template(), n: ti.i32, p: ti.i32, row: ti.i32):
             s_sum += st.block_sum[b, blk]
             n_safe += st.block_safe[b, blk]
             n_below += st.block_below[b, blk]
-        m = ti.f64(0.0)
-        for i in range(st.nx):
-            m += st.mass_row[b, i]
-        write_row(st, b, row, n, m * st.par[b].hx * st.par[b].hy, s_sum, n_safe, n_below)
+        write_row(st, b, row, n, 0.0, s_sum, n_safe, n_below)
+        if last:
+            mass_column(st, b, row)
         ledger_step(st, b, n)
+
+
+@ti.func
+def mass_column(st: ti.template(), b, row):
+    """The row's mass: the rows' shares (st.mass_row) added in row order."""
+    m = ti.f64(0.0)
+    for i in range(st.nx):
+        m += st.mass_row[b, i]
+    st.series[b, row, C_MASS] = m * st.par[b].hx * st.par[b].hy
 
 
 @ti.kernel
@@ -396,9 +439,12 @@ def set_own_release(st: ti.template(), on: ti.i32):
 
 
 @ti.kernel
-def substep_parallel(st: ti.template(), p: ti.i32, t: ti.f64):
-    """One field substep rho[:, p] -> rho[:, 1-p], sources at time t."""
+def substep_parallel(st: ti.template(), p: ti.i32, t: ti.f64, mass: ti.i32):
+    """One field substep rho[:, p] -> rho[:, 1-p], sources at time t; with
+    mass = 1 each row's share of the mass of rho[:, p] into st.mass_row."""
     for b, i in ti.ndrange(st.B, st.nx):
+        if mass:
+            st.mass_row[b, i] = diffusion.row_mass(st.rho, b, p, i, i == 0 or i == st.nx - 1)
         diffusion.diffuse_row(st.rho, st.par, st.bc, b, p, i)
         st.flux_row[b, i] = st.flux_row[b, i] + diffusion.row_inflow(st.rho, False, b, p, 0, st.par, st.bc, i, st.nx)
     for b in range(st.B):
@@ -432,7 +478,7 @@ def upload(st: ti.template(), par: ti.types.ndarray(), ipar: ti.types.ndarray(),
            ob_flag: ti.types.ndarray(), bc: ti.types.ndarray(), src_wp: ti.types.ndarray(), src_nwp: ti.types.ndarray(),
            ob_wp: ti.types.ndarray(), ob_nwp: ti.types.ndarray(),
            sensor_q: ti.types.ndarray(), sensor_ij: ti.types.ndarray(), sensor_t: ti.types.ndarray(),
-           pos: ti.types.ndarray(), comm: ti.types.ndarray()):
+           read_order: ti.types.ndarray(), pos: ti.types.ndarray(), comm: ti.types.ndarray()):
     """The whole set-up in one launch (one compiled kernel instead of one
     from_numpy per field, which dominated a warm start)."""
     I.load(st.par, par, I.REAL)
@@ -449,6 +495,7 @@ def upload(st: ti.template(), par: ti.types.ndarray(), ipar: ti.types.ndarray(),
     fields.load(st.sensor_q, sensor_q)
     fields.load(st.sensor_ij, sensor_ij)
     fields.load(st.sensor_t, sensor_t)
+    fields.load(st.read_order, read_order)
     fields.load(st.pos, pos)
     fields.load(st.comm_radius, comm)
     fields.set_all(st.vel, 0)

@@ -166,7 +166,9 @@ class Simulation:
         if len(q):
             qq[:len(q)] = q
             ij[:len(q)], tt[:len(q)] = mobile.stencils(self.scenarios[0], q)
-        engine.upload(st, *(t.a for t in tables.values()), src_wp, src_nwp, ob_wp, ob_nwp, qq, ij, tt, pos, comm)
+        order = engine.read_order(ij)
+        engine.upload(st, *(t.a for t in tables.values()), src_wp, src_nwp, ob_wp, ob_nwp, qq, ij, tt, order,
+                      pos, comm)
         self._restart(initial)
 
     def _restart(self, initial: dict | None = None):

@@ -86,6 +86,9 @@ class State:
             "sensor_q": Spec("f64", (ns, 2), STATE),
             "sensor_ij": Spec("i32", (ns, 2), STATE),
             "sensor_t": Spec("f64", (ns, 2), STATE),
+            # the sensors by their node's place in memory (row i, then j): the
+            # parallel driver reads them in this order (engine.read_parallel)
+            "read_order": Spec("i32", (ns,), INFO),
             # moving sensors (mobile.py), one element each where none moves
             "sensor_group": Spec("i32", (nm,), INFO),
             "sensor_home": Spec("f64", (nm, 2), INFO),

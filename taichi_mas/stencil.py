@@ -247,12 +247,14 @@ def is_inner_pair(i, nx):
 # --- one substep per pass --------------------------------------------------------
 
 @ti.kernel
-def substep(st: ti.template(), p: ti.i32, t: ti.f64):
+def substep(st: ti.template(), p: ti.i32, t: ti.f64, mass: ti.i32):
     """rho[:, p] -> rho[:, 1-p]: one substep of docs/model.md §2-4, sources at time t.
 
     Parallel over (member, pair of rows). The same result as
     ``engine.substep_parallel`` up to the order in which fast math
-    associates a + b - 2c.
+    associates a + b - 2c. With mass = 1, each row's share of the mass of
+    rho[:, p] into st.mass_row, summed right after the row is used, while
+    it is in cache (no second pass over memory).
     """
     nx = ti.static(st.nx)
     for b, q in ti.ndrange(st.B, (nx + 1) // 2):
@@ -268,6 +270,9 @@ def substep(st: ti.template(), p: ti.i32, t: ti.f64):
                 rm, rp = neighbours(r, nx)
                 update_row(st.rho, flat_row(nx, b, p, rm), flat_row(nx, b, p, r), flat_row(nx, b, p, rp),
                            st.rho, flat_row(nx, b, 1 - p, r), st.par, st.bc, b, r, nx)
+        if mass:
+            for r in range(i, ti.min(i + 2, nx)):
+                st.mass_row[b, r] = diffusion.row_mass(st.rho, 0, 0, flat_row(nx, b, p, r), r == 0 or r == nx - 1)
     # a few nodes per source: a serial loop saves waking the thread pool
     ti.loop_config(serialize=True)
     for b in range(st.B):
@@ -385,7 +390,7 @@ def ring_row(t, s, i):
 
 
 @ti.func
-def sweep_strip(st: ti.template(), bl: ti.template(), t, src, dst, k, in_place):
+def sweep_strip(st: ti.template(), bl: ti.template(), t, src, dst, k, in_place, mass):
     """Strip t of a fused pass: the skewed wavefront over its rows and halos."""
     nx = ti.static(st.nx)
     H = ti.static(bl.strip)
@@ -415,6 +420,9 @@ def sweep_strip(st: ti.template(), bl: ti.template(), t, src, dst, k, in_place):
                         copy_row(bl.halo, t * 2 * K_MAX + K_MAX + r - r1, bl.ring, ring_row(t, 0, r))
                     else:
                         copy_row(st.rho, flat_row(nx, b, src, r), bl.ring, ring_row(t, 0, r))
+                    if mass and r0 <= r < r1:  # the strip's own rows of rho(src), from the ring
+                        st.mass_row[b, r] = diffusion.row_mass(bl.ring, 0, 0, ring_row(t, 0, r),
+                                                               r == 0 or r == nx - 1)
             elif lo <= i and i + 2 <= hi and is_inner_pair(i, nx):
                 ra = ring_row(t, s - 1, i - 1)
                 rb = ring_row(t, s - 1, i)
@@ -450,11 +458,13 @@ def sweep_strip(st: ti.template(), bl: ti.template(), t, src, dst, k, in_place):
 
 @ti.kernel
 def fused_pass(st: ti.template(), bl: ti.template(), src: ti.i32, dst: ti.i32, k: ti.i32,
-               times: ti.types.vector(K_MAX, ti.f64)):
+               times: ti.types.vector(K_MAX, ti.f64), mass: ti.i32):
     """k substeps (1 <= k <= K_MAX) from rho[:, src] into rho[:, dst] in one pass.
 
     src == dst is allowed: each strip then reads the rows its neighbours
     write from the halo copies made first. times[s]: time of substep s.
+    mass = 1: each row's share of the mass of rho[:, src] into st.mass_row,
+    summed as the row enters the ring.
     """
     nx = ti.static(st.nx)
     H = ti.static(bl.strip)
@@ -476,7 +486,7 @@ def fused_pass(st: ti.template(), bl: ti.template(), src: ti.i32, dst: ti.i32, k
     # of which the first works, so that the strips share out over the cores
     for it in range(bl.n_tasks * engine.SPREAD):
         if it % engine.SPREAD == 0:
-            sweep_strip(st, bl, it // engine.SPREAD, src, dst, k, in_place)
+            sweep_strip(st, bl, it // engine.SPREAD, src, dst, k, in_place, mass)
 
 
 def _blockings() -> "weakref.WeakKeyDictionary":
@@ -518,8 +528,9 @@ def blocking_pays(st, n_sub: int) -> bool:
 
 
 def advance_blocked(st, p: int, t0: float, n_sub: int, dt_s: float, max_fused: int = K_MAX,
-                    strip_rows: int | None = None) -> None:
-    """n_sub substeps in passes of at most max_fused substeps each.
+                    strip_rows: int | None = None, mass: bool = False) -> None:
+    """n_sub substeps in passes of at most max_fused substeps each (mass:
+    the first pass sums the rows' masses of the field it starts from).
 
     A pass writes either the other parity or, in place, its own; exactly one
     out-of-place pass when n_sub is odd leaves the field at (p + n_sub) % 2.
@@ -538,30 +549,32 @@ def advance_blocked(st, p: int, t0: float, n_sub: int, dt_s: float, max_fused: i
     for n, k in enumerate(sizes):
         dst = 1 - cur if (flip and n == len(sizes) - 1) else cur
         times = [t0 + (sub + s) * dt_s if s < k else 0.0 for s in range(K_MAX)]
-        fused_pass(st, bl, cur, dst, k, times)
+        fused_pass(st, bl, cur, dst, k, times, int(mass and n == 0))
         cur = dst
         sub += k
 
 
 def advance_field(st, p: int, t0: float, n_sub: int, dt_s: float, max_fused: int | None = None,
-                  strip_rows: int | None = None, fuse_substeps: int = 1) -> None:
+                  strip_rows: int | None = None, fuse_substeps: int = 1, mass: bool = False) -> None:
     """Advance rho by n_sub substeps from parity p at time t0 (see the module doc).
 
     max_fused: substeps per pass; None takes fuse_substeps (the scenario's
     run.fuse_substeps; 1, one substep per pass) where blocking can pay
     (:func:`blocking_pays`).
     strip_rows: rows per strip of a fused pass (None: :func:`default_strip_rows`).
+    mass: the first pass also writes each row's share of the mass of rho[:, p]
+    into st.mass_row (diffusion.row_mass, the order every path shares).
     With Taichi's bounds checks on, the plain path (the flat row view would
     trip them).
     """
     if taichi_config().check_out_of_bound:
         for sub in range(n_sub):
-            engine.substep_parallel(st, (p + sub) % 2, t0 + sub * dt_s)
+            engine.substep_parallel(st, (p + sub) % 2, t0 + sub * dt_s, int(mass and sub == 0))
         return
     if max_fused is None:  # blocking only where it can pay at all
         max_fused = min(fuse_substeps, K_MAX) if fuse_substeps > 1 and blocking_pays(st, n_sub) else 1
     if max_fused > 1 and n_sub > 1:
-        advance_blocked(st, p, t0, n_sub, dt_s, max_fused, strip_rows)
+        advance_blocked(st, p, t0, n_sub, dt_s, max_fused, strip_rows, mass)
         return
     for sub in range(n_sub):
-        substep(st, (p + sub) % 2, t0 + sub * dt_s)
+        substep(st, (p + sub) % 2, t0 + sub * dt_s, int(mass and sub == 0))

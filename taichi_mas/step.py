@@ -49,7 +49,9 @@ WARM_STEP = -1  # the step the warm-up runs: before every member's reaction step
 @dataclass(frozen=True)
 class At:
     """Where in the run a phase works: step n, the field's parity p at t_n,
-    the row of st.series it writes, and the step's time and substeps."""
+    the row of st.series it writes, and the step's time and substeps; last,
+    the observation after the last step (no field pass follows it, so its
+    record sums the field's mass itself)."""
 
     n: int
     p: int
@@ -57,9 +59,10 @@ class At:
     t: float
     substeps: int
     dt_s: float
+    last: bool = False
 
 
-def run_step(driver, st, at: At, observe_only: bool = False) -> None:
-    """The phases of step at.n in order (only the observation where observe_only)."""
-    for phase in OBSERVATION if observe_only else PHASES:
+def run_step(driver, st, at: At) -> None:
+    """The phases of step at.n in order (only the observation where at.last)."""
+    for phase in OBSERVATION if at.last else PHASES:
         getattr(driver, phase.name)(st, at)

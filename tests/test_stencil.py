@@ -37,7 +37,7 @@ EPS = {"f64": 2.0 ** -52, "f32": 2.0 ** -23}
 
 def plain_advance(st, p, t0, n_sub, dt_s, **_):  # one substep per pass whatever run.fuse_substeps says
     for sub in range(n_sub):
-        engine.substep_parallel(st, (p + sub) % 2, t0 + sub * dt_s)
+        engine.substep_parallel(st, (p + sub) % 2, t0 + sub * dt_s, 0)
 
 
 def bound(n_sub, field, precision):
@@ -184,3 +184,98 @@ def test_blocking_rejects_bad_arguments(tmp_path):
         stencil.advance_blocked(st, 0, 0.0, 4, 1e-4, max_fused=stencil.K_MAX + 1)
     with pytest.raises(ValueError, match="strip_rows"):
         stencil.blocking_for(st, -3)
+
+
+def trapezoid_rows(f):
+    """Each row's trapezoid share, NumPy (hx hy left out): ends of a row at
+    1/2, the rows i = 0 and nx-1 at 1/2 (docs/model.md §1)."""
+    w = np.ones(f.shape[-1])
+    w[[0, -1]] = 0.5
+    rows = (f.astype(np.float64) * w).sum(axis=-1)
+    rows[..., [0, -1]] *= 0.5
+    return rows
+
+
+def test_every_path_sums_the_same_row_masses(tmp_path):
+    # the first pass of a step sums the mass of the field it reads
+    # (diffusion.row_mass); the observation after the last step sums it on
+    # its own (engine.record_parallel, last = 1). Every path must give the
+    # same bits, or a run's mass column would depend on where a row falls
+    scs = batch(tmp_path)
+    sim = Simulation(scs, engine_name="parallel")
+    st = sim.st
+    rng = np.random.default_rng(11)
+    rho0 = rng.uniform(-1, 1, st.rho.shape).astype(st.rho.to_numpy().dtype)
+    dt_s = scs[0].time.dt / SUBSTEPS
+    paths = {
+        "plain": lambda p: engine.substep_parallel(st, p, 0.0, 1),
+        "fast": lambda p: stencil.advance_field(st, p, 0.0, 3, dt_s, max_fused=1, mass=True),
+        "fused16": lambda p: stencil.advance_field(st, p, 0.0, 17, dt_s, max_fused=16, strip_rows=STRIP, mass=True),
+        "fused5 in place": lambda p: stencil.advance_blocked(st, p, 0.0, 10, dt_s, max_fused=5, strip_rows=STRIP,
+                                                             mass=True),
+        "observation": lambda p: engine.record_parallel(st, 0, p, 0, 1),
+    }
+    for p in (0, 1):
+        want = trapezoid_rows(rho0[:, p])
+        got = {}
+        for name, go in paths.items():
+            st.rho.from_numpy(rho0)
+            st.mass_row.fill(np.nan)
+            go(p)
+            got[name] = st.mass_row.to_numpy()
+        for name, rows in got.items():
+            assert np.array_equal(rows, got["observation"]), (name, p)
+        np.testing.assert_allclose(got["observation"], want, rtol=1e-14, atol=1e-15 * np.abs(want).max())
+
+
+def test_the_mass_column_is_the_fields_trapezoid_mass(tmp_path):
+    # wiring: rows 0..n-1 take their mass from the step's first pass, the
+    # last row from the observation; each is the trapezoid mass of rho(t_n)
+    scs = batch(tmp_path)
+    sim = Simulation(scs, engine_name="parallel")
+    fields = [sim.fields()]
+    for _ in range(3):
+        sim.advance(1)
+        fields.append(sim.fields())
+    last = sim.observe()
+    h = scs[0].hx * scs[0].hy
+    for b in range(2):
+        mass = [*sim.series(b)[:, engine.C_MASS], last[b, engine.C_MASS]]
+        want = [trapezoid_rows(f[b]).sum() * h for f in fields]
+        np.testing.assert_allclose(mass, want, rtol=1e-13)
+
+
+def test_readings_are_summed_in_sensor_order_whatever_order_they_are_read(tmp_path):
+    # engine.read_parallel takes the readings tile by tile (engine.read_order),
+    # then sums them in sensor order: the sum is that of the readings one by
+    # one in sensor order, to the bit
+    scs = batch(tmp_path)
+    sim = Simulation(scs, engine_name="parallel")
+    st = sim.st
+    order = st.read_order.to_numpy()[:st.n_sensors]
+    assert sorted(order) == list(range(st.n_sensors)) and not np.array_equal(order, np.arange(st.n_sensors))
+    row = sim.observe()
+    for b in range(2):
+        r = sim.readings()[b]
+        q = st.sensor_q.to_numpy()[:st.n_sensors]
+        i, j = np.rint(q[:, 0] / scs[b].hx).astype(int), np.rint(q[:, 1] / scs[b].hy).astype(int)
+        assert np.array_equal(r, sim.field(b)[i, j])  # every 4th node: the node's value
+        s = 0.0
+        for blk in range(0, len(r), st.block):
+            part = 0.0
+            for x in r[blk:blk + st.block]:
+                part += float(x)
+            s += part
+        assert row[b, engine.C_SUM] == s
+
+
+def test_read_order_walks_tiles_of_the_field():
+    # by tiles of READ_TILE^2 nodes, inside a tile by (i, j), ties in sensor order
+    T = engine.READ_TILE
+    i, j = np.meshgrid(np.arange(0, 200, 4), np.arange(0, 150, 4), indexing="xy")  # numbered along x first
+    ij = np.stack([i.ravel(), j.ravel()], axis=1).astype(np.int32)
+    ij = np.concatenate([ij, ij[:5]])  # five sensors on a node twice
+    order = engine.read_order(ij)
+    assert sorted(order) == list(range(len(ij)))
+    keys = [(a // T, b // T, a, b, s) for s, (a, b) in ((s, ij[s]) for s in order)]
+    assert keys == sorted(keys)

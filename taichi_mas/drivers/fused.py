@@ -124,9 +124,11 @@ def advance_field(st: ti.template(), b, n, p, row, last):
     for sub in range(st.substeps):
         mass = ti.f64(0.0)
         for i in range(st.nx):
-            mass += diffusion.diffuse_row(st.rho, st.par, st.bc, b, q, i)
+            if sub == 0:  # the mass of rho(t_n), summed while the row is in cache
+                mass += diffusion.row_mass(st.rho, b, q, i, i == 0 or i == st.nx - 1)
+            diffusion.diffuse_row(st.rho, st.par, st.bc, b, q, i)
             inflow += diffusion.row_inflow(st.rho, False, b, q, 0, st.par, st.bc, i, st.nx)
-        if sub == 0:  # the mass of rho(t_n), read by this pass anyway
+        if sub == 0:
             st.series[b, row, C_MASS] = mass * st.par[b].hx * st.par[b].hy
         add_sources(st, b, 1 - q, t + sub * dt_s)
         q = 1 - q

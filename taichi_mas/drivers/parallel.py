@@ -102,15 +102,16 @@ class ParallelDriver(Driver):
     def advance(self, n0: int, n_steps: int, parity: int, observe_last: bool) -> None:
         st, s = self.sim.st, self.sim.shape.substeps
         for k in range(n_steps + int(observe_last)):
-            run_step(self, st, self.at_step(n0 + k, (parity + k * s) % 2, k), observe_only=k == n_steps)
+            run_step(self, st, self.at_step(n0 + k, (parity + k * s) % 2, k, last=k == n_steps))
 
     def observe(self, n: int, parity: int) -> None:
         self.advance(n, 0, parity, True)
 
-    def at_step(self, n: int, p: int, row: int) -> At:
-        """Where step n is: the field at parity p, its row of st.series, its time and substeps."""
+    def at_step(self, n: int, p: int, row: int, last: bool = False) -> At:
+        """Where step n is: the field at parity p, its row of st.series, its
+        time and substeps; last, the observation after the last step."""
         dt, s = self.sim.scenarios[0].time.dt, self.sim.shape.substeps
-        return At(n=n, p=p, row=row, t=n * dt, substeps=s, dt_s=dt / s)
+        return At(n=n, p=p, row=row, t=n * dt, substeps=s, dt_s=dt / s, last=last)
 
     # --- the phases (taichi_mas.step.PHASES)
 
@@ -136,16 +137,19 @@ class ParallelDriver(Driver):
                 self.hook.control(st, at.n)
 
     def record(self, st, at: At) -> None:
-        """Items 3-4: the release rates and the row, the sums combined in order."""
-        engine.record_parallel(st, at.n, at.p, at.row)
+        """Items 3-4: the release rates and the row, the sums combined in order
+        (the mass of the last row only: the first substep sums the others')."""
+        engine.record_parallel(st, at.n, at.p, at.row, int(at.last))
 
     def advance_field(self, st, at: At) -> None:
-        """Item 5: the substeps from parity p at t_n, blocked where it pays (stencil)."""
-        stencil.advance_field(st, at.p, at.t, at.substeps, at.dt_s, fuse_substeps=self.fuse_substeps)
+        """Item 5: the substeps from parity p at t_n, blocked where it pays
+        (stencil); the first pass sums the mass of rho(t_n) on the way."""
+        stencil.advance_field(st, at.p, at.t, at.substeps, at.dt_s, fuse_substeps=self.fuse_substeps, mass=True)
 
     def close_step(self, st, at: At) -> None:
-        """Item 5 (docs/model.md §13): the step's terms into the ledger's books."""
-        engine.close_step_parallel(st)
+        """Item 5 (docs/model.md §13): the step's terms into the ledger's books,
+        and the row's mass column."""
+        engine.close_step_parallel(st, at.row)
 
     def move(self, st, at: At) -> None:
         """Item 6, a robot a thread; then moving sensors (at step -1 a dry

@@ -12,6 +12,9 @@ Rows (each a dict in the JSON, a line in the table):
   and a Taichi brute force, by robot count (benchmarks/lloyd_bench.py);
 - ``control_step``: a full control step of configs/large_4096.toml, and its
   memory per node;
+- ``user_run``: `taichi-mas run` of a large grid as a user runs it, the
+  stepping rate from two run lengths beside the copy bound, and the step's
+  phases in ms (benchmarks/user_run.py);
 - ``batch``: scenario-steps/s of B paper scenarios per launch against the
   same members one by one (benchmarks/batch_bench.py);
 - ``fast_math``: the paper run, a stencil pass and a Lloyd step with
@@ -37,7 +40,7 @@ from pathlib import Path
 import numpy as np
 
 from . import config, drivers, reference, runtime, vulkan
-from .benchmarks import batch_bench, lloyd_bench, memory_bench, render_bench, stencil_bench
+from .benchmarks import batch_bench, lloyd_bench, memory_bench, render_bench, stencil_bench, user_run
 from .budget import size_text
 from .configs import path as config_path
 from .runtime import _has_library, on_gpu
@@ -280,6 +283,10 @@ def plan(quick: bool, arch: str | None) -> list[tuple[str, object]]:
     for n_r in ((4, 1024) if quick else (4, 64, 1024, 16384)):
         step(f"Lloyd step, {n_r} robots", "f32",
              lambda n_r=n_r: {"row": "lloyd", **lloyd_bench.measure_lloyd(side, n_r, "f32", arch=arch)})
+    # a user's whole run beside the copy bound, and its phases (benchmarks/user_run.py)
+    for case in (("field_1024",) if quick else ("field_4096", "large_4096")):
+        prec = user_run.CASES[case][2]
+        step(f"a user's run, {case}", prec, lambda case=case: {"row": "user_run", **user_run.measure(case, arch)})
     if not quick:
         for fuse in (1, 8):
             step(f"control step of large_4096, {fuse} substep(s) a pass", "f32",
@@ -351,6 +358,8 @@ def line(r: dict) -> str:
                 f"sensors, {r['substeps']} substeps, fused {r.get('fuse_substeps', 1)} per pass): "
                 f"{1e3 * r['s_per_step']:.0f} ms/step; "
                 f"{r['bytes_per_node']:.1f} bytes/node")
+    if k == "user_run":
+        return user_run.line(r)
     if k == "render":
         return (f"render {r['width']}x{r['height']}: {r['draw_ms']:.1f} ms/frame draw, {r['quantise_ms']:.1f} ms "
                 f"GIF quantise")

@@ -211,6 +211,27 @@ def test_the_quick_bench_plan_is_the_matrix_it_measures():
     assert len(bench.plan(False, None)) > len(whats)
 
 
+def test_a_user_run_row_takes_the_rate_from_two_run_lengths(monkeypatch):
+    # benchmarks/user_run.py: the fixed costs (compile, set-up) cancel in the
+    # difference of two run lengths; the rate is nodes x substeps per step time
+    from types import SimpleNamespace
+
+    from taichi_mas import runtime
+    from taichi_mas.benchmarks import user_run
+
+    monkeypatch.setattr(runtime, "ensure", lambda *a, **k: None)
+    monkeypatch.setattr(user_run, "stepping_s", lambda cfg, sets, prec, steps, dt, arch: 3.0 + 0.004 * steps)
+    monkeypatch.setattr(user_run, "copy_bound", lambda n, prec: 5e8)
+    prof = {"stencil": 3.0, "row": 0.5, "reads": 0.3, "cells": 0.1, "control": 0.0, "robots": 0.1, "step": 4.0}
+    monkeypatch.setattr(user_run, "phase_profile", lambda sc, n: (prof, SimpleNamespace(n_sensors=841, n_robots=4)))
+    r = user_run.measure("field_1024")
+    assert r["s_per_step"] == pytest.approx(0.004)
+    assert r["node_updates_per_s"] == pytest.approx(1024 * 1024 / 0.004)
+    assert r["over_copy"] == pytest.approx(1024 * 1024 / 0.004 / 5e8)
+    assert r["row_and_reads_share"] == pytest.approx(0.2)
+    assert "0.52x" in user_run.line(r) and "row + reads 20 %" in user_run.line(r)
+
+
 def test_no_help_text_promises_a_time():
     # what a command takes depends on the machine: its help says what it does instead
     import argparse

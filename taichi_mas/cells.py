@@ -94,16 +94,10 @@ def is_below(r, lo):
 def read_sensors(st: ti.template(), b, s0, s1, n, p):
     """Readings s0 .. s1-1 of member b at step n, in sensor order: their
     sum, and how many are safe and how many overdosed."""
-    lo = st.par[b].safe_min
-    hi = st.par[b].safe_max
     sd = st.par[b].noise_std
-    s_sum = ti.f64(0.0)
-    n_safe = 0
-    n_below = 0
     for s in range(s0, s1):
-        r = read_sensor(st, b, s, n, p, sd)
-        s_sum, n_safe, n_below = add_reading(s_sum, n_safe, n_below, r, lo, hi)
-    return s_sum, n_safe, n_below
+        read_sensor(st, b, s, n, p, sd)
+    return sum_readings(st, b, s0, s1)
 
 
 @ti.func
@@ -115,13 +109,11 @@ def sum_readings(st: ti.template(), b, s0, s1):
     n_safe = 0
     n_below = 0
     for s in range(s0, s1):
-        s_sum, n_safe, n_below = add_reading(s_sum, n_safe, n_below, ti.cast(st.reading[b, s], ti.f64), lo, hi)
+        r = ti.cast(st.reading[b, s], ti.f64)  # as read_sensor returned it: in f32 runs the stored f32
+        s_sum += r
+        n_safe += is_safe(r, lo, hi)
+        n_below += is_below(r, lo)
     return s_sum, n_safe, n_below
-
-
-@ti.func
-def add_reading(s_sum, n_safe, n_below, r, lo, hi):
-    return s_sum + r, n_safe + is_safe(r, lo, hi), n_below + is_below(r, lo)
 
 
 @ti.func

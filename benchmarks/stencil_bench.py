@@ -6,7 +6,8 @@
 - npcopy:  ``np.copyto`` of the same bytes (glibc memcpy, streaming stores:
            no read-for-ownership of the destination, so above ``copy``);
 - plain:   the reference, a loop of ``engine.substep_parallel``;
-- fast:    ``stencil.advance_field`` with one substep per pass;
+- fast:    ``stencil.advance_field`` with one substep per pass, summing each
+           row's mass as a step's first pass does (``mass=True``);
 - blocked: ``stencil.advance_blocked``, up to 16 substeps fused per pass
            (temporal blocking), for n_sub > 1.
 
@@ -98,10 +99,10 @@ def measure_stencil(n: int, precision: str = "f32", n_sub: int = 1, rounds: int 
         "npcopy": (1, lambda: np.copyto(b, a)),
         "copy": (n_sub, lambda: [stencil.copy_field(st, s % 2) for s in range(n_sub)]),
         "plain": (n_sub, lambda: [engine.substep_parallel(st, s % 2, s * dt_s, 0) for s in range(n_sub)]),
-        "fast": (n_sub, lambda: stencil.advance_field(st, 0, 0.0, n_sub, dt_s, max_fused=1)),
+        "fast": (n_sub, lambda: stencil.advance_field(st, 0, 0.0, n_sub, dt_s, max_fused=1, mass=True)),
     }
     if n_sub > 1:
-        methods["blocked"] = (n_sub, lambda: stencil.advance_blocked(st, 0, 0.0, n_sub, dt_s))
+        methods["blocked"] = (n_sub, lambda: stencil.advance_blocked(st, 0, 0.0, n_sub, dt_s, mass=True))
     compile_s = {}
     for name, (_, f) in methods.items():
         t0 = time.perf_counter()

@@ -332,7 +332,7 @@ MASS_LANES = 8  # partial sums of a row's mass (row_mass): one per node of a blo
 @ti.func
 def row_mass(f: ti.template(), b, p, r, edge) -> ti.f64:
     """sum_j w_j f[b, p, r, j] over one row, in f64: the row's share of the
-    trapezoid mass (docs/model.md §10; hx*hy applied by the caller, edge the
+    trapezoid mass (docs/model.md §1; hx*hy applied by the caller, edge the
     x-side rows i = 0 and nx-1, which weigh half).
 
     Every driver but the GPU's sums a row in this one order: node j = 1 + 8m

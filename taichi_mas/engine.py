@@ -348,7 +348,9 @@ def read_parallel(st: ti.template(), n: ti.i32, p: ti.i32):
     tile of the field: in sensor order a layout numbered along x first
     (every stride-th node) jumps a whole row of the field from one sensor
     to the next. The sums then run over the readings in sensor order, block
-    by block, as before: the same numbers, bit for bit.
+    by block, as before: the same numbers, bit for bit. Moving sensors
+    keep the order of their starting nodes (right in any order; only the
+    locality fades as they move).
     """
     for b, blk in ti.ndrange(st.B, st.n_blocks):
         for k in range(blk * st.block, ti.min((blk + 1) * st.block, st.n_sensors)):
@@ -439,11 +441,13 @@ def set_own_release(st: ti.template(), on: ti.i32):
 
 
 @ti.kernel
-def substep_parallel(st: ti.template(), p: ti.i32, t: ti.f64, mass: ti.i32):
+def substep_parallel(st: ti.template(), p: ti.i32, t: ti.f64, mass: ti.template()):
     """One field substep rho[:, p] -> rho[:, 1-p], sources at time t; with
-    mass = 1 each row's share of the mass of rho[:, p] into st.mass_row."""
+    mass = 1 each row's share of the mass of rho[:, p] into st.mass_row.
+    mass is fixed at compile time: with 0 the kernel runs on a State
+    without st.mass_row too (the GPU driver's, in benchmarks/backend_bench.py)."""
     for b, i in ti.ndrange(st.B, st.nx):
-        if mass:
+        if ti.static(mass):
             st.mass_row[b, i] = diffusion.row_mass(st.rho, b, p, i, i == 0 or i == st.nx - 1)
         diffusion.diffuse_row(st.rho, st.par, st.bc, b, p, i)
         st.flux_row[b, i] = st.flux_row[b, i] + diffusion.row_inflow(st.rho, False, b, p, 0, st.par, st.bc, i, st.nx)

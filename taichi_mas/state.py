@@ -86,8 +86,8 @@ class State:
             "sensor_q": Spec("f64", (ns, 2), STATE),
             "sensor_ij": Spec("i32", (ns, 2), STATE),
             "sensor_t": Spec("f64", (ns, 2), STATE),
-            # the sensors by their node's place in memory (row i, then j): the
-            # parallel driver reads them in this order (engine.read_parallel)
+            # the sensors by tiles of the field, then by node (engine.read_order),
+            # as placed at t = 0: the parallel driver reads them in this order
             "read_order": Spec("i32", (ns,), INFO),
             # moving sensors (mobile.py), one element each where none moves
             "sensor_group": Spec("i32", (nm,), INFO),

@@ -39,7 +39,8 @@ PHASES = (
           True),
     Phase("record", "3-4", "the release rates, the row of t_n, the ledger's terms of step n", True),
     Phase("advance_field", "5", "the field's substeps with the disturbances and the actuators", False),
-    Phase("close_step", "5", "the step's terms into the ledger's books", False),
+    Phase("close_step", "5", "the step's terms into the ledger's books (the parallel driver: and the row's mass, "
+          "which its first pass summed)", False),
     Phase("move", "6", "the robots, against the obstacles; moving sensors", False),
 )
 OBSERVATION = tuple(p for p in PHASES if p.observes)

@@ -144,3 +144,13 @@ def test_sorted_shares_add_as_the_serial_splat_does(what):
     gpu.substep(st, drv.gf, p, t, st.B * st.nx * st.ny)
     np.testing.assert_array_equal(st.rho.to_numpy()[:, 1 - p], serial)
     assert not np.array_equal(serial, before[:, 1 - p])
+
+
+def test_the_plain_substep_runs_on_the_gpu_drivers_state():
+    # benchmarks/backend_bench.py times engine.substep_parallel on a GPU-driver
+    # State, which has no st.mass_row: mass = 0 must compile without it (with
+    # mass a run-time flag, Taichi compiled the store and refused the kernel)
+    sim = Simulation(config.load(PAPER), engine_name="gpu")
+    assert not hasattr(sim.st, "mass_row")
+    engine.substep_parallel(sim.st, sim.parity, 0.0, 0)
+    assert np.any(sim.st.rho.to_numpy()[0, 1 - sim.parity] != 0)  # the source's first share

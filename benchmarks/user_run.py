@@ -9,8 +9,11 @@ Two numbers per case, both for the whole step as a user runs it:
   set-up, the first cell update, the last row). It is given in
   node-updates/s (nodes x substeps x steps / s) beside the copy bound: the
   rate of ``stencil.copy_field``, one read and one write of the field, on
-  the same grid and precision, measured in this process before and after
-  the runs (best round). One substep per pass can at best reach it.
+  the same grid and precision, in this process: the mean of 50 passes just
+  before and just after the two runs, so that it is sustained over a
+  similar time under the same load. One substep per pass can at best reach
+  it. The machine is shared: each of ``rounds`` rounds takes its own ratio
+  (the copy and the two runs side by side), and the median round is kept.
 - the per-phase profile: the same config in this process, each phase of a
   step (taichi_mas.step.PHASES) timed with ``ti.sync()`` around it, in ms
   per step: stencil (advance_field), row (record and close_step), reads
@@ -19,7 +22,7 @@ Two numbers per case, both for the whole step as a user runs it:
 The cases (``CASES``): the 4096^2 field-only run of the paper's config (f32)
 and configs/large_4096.toml (f64). Usage::
 
-    python benchmarks/user_run.py [--case field_4096 large_4096] [--out benchmarks/user_run.json]
+    python benchmarks/user_run.py [--case field_4096 large_4096] [--rounds 3] [--out benchmarks/user_run.json]
 """
 
 from __future__ import annotations
@@ -60,8 +63,8 @@ def stepping_s(cfg: Path, sets: list[str], precision: str, steps: int, dt: float
         return json.loads((Path(od) / "run_info.json").read_text())["wall_time_s"]
 
 
-def copy_bound(n: int, precision: str, rounds: int = 7) -> float:
-    """node-updates/s of stencil.copy_field on an n x n grid (best round)."""
+def copy_bound(n: int, precision: str, passes: int = 50) -> float:
+    """node-updates/s of stencil.copy_field on an n x n grid, the mean of `passes` passes."""
     import taichi as ti
 
     from taichi_mas import runtime, stencil
@@ -71,13 +74,11 @@ def copy_bound(n: int, precision: str, rounds: int = 7) -> float:
     st = Simulation(scenario(n, 1)).st
     stencil.copy_field(st, 0)
     ti.sync()
-    best = float("inf")
-    for k in range(rounds):
-        t0 = time.perf_counter()
+    t0 = time.perf_counter()
+    for k in range(passes):
         stencil.copy_field(st, k % 2)
-        ti.sync()
-        best = min(best, time.perf_counter() - t0)
-    return n * n / best
+    ti.sync()
+    return n * n * passes / (time.perf_counter() - t0)
 
 
 def phase_profile(sc, n_steps: int):
@@ -115,7 +116,7 @@ def phase_profile(sc, n_steps: int):
     return out, sim.shape
 
 
-def measure(case: str, arch: str | None = None, profile_steps: int = 10) -> dict:
+def measure(case: str, arch: str | None = None, profile_steps: int = 10, rounds: int = 3) -> dict:
     from taichi_mas import config, runtime
 
     name, sets, precision, (n1, n2) = CASES[case]
@@ -123,17 +124,22 @@ def measure(case: str, arch: str | None = None, profile_steps: int = 10) -> dict
     sc = config.load(cfg, sets)
     runtime.ensure(precision, arch)
     nodes = sc.grid.nx * sc.grid.ny
-    bound = copy_bound(sc.grid.nx, precision)
-    w1 = stepping_s(cfg, sets, precision, n1, sc.time.dt, arch)
-    w2 = stepping_s(cfg, sets, precision, n2, sc.time.dt, arch)
-    bound = max(bound, copy_bound(sc.grid.nx, precision))
-    per_step = (w2 - w1) / (n2 - n1)
+    got = []  # per round: (ratio, s per step, copy bound, the two stepping times)
+    for _ in range(rounds):
+        before = copy_bound(sc.grid.nx, precision)
+        w1 = stepping_s(cfg, sets, precision, n1, sc.time.dt, arch)
+        w2 = stepping_s(cfg, sets, precision, n2, sc.time.dt, arch)
+        bound = (before + copy_bound(sc.grid.nx, precision)) / 2
+        per_step = (w2 - w1) / (n2 - n1)
+        got.append((nodes * sc.substeps / per_step / bound, per_step, bound, [w1, w2]))
+    ratio, per_step, bound, (w1, w2) = sorted(got)[len(got) // 2]
     rate = nodes * sc.substeps / per_step
     prof, sh = phase_profile(sc, profile_steps)
     return {"case": case, "config": name, "sets": sets, "precision": precision, "nodes": nodes,
             "substeps": sc.substeps, "fuse_substeps": sc.run.fuse_substeps, "n_sensors": sh.n_sensors,
             "n_robots": sh.n_robots, "steps": [n1, n2], "stepping_s": [w1, w2], "s_per_step": per_step,
-            "node_updates_per_s": rate, "copy_nodes_per_s": bound, "over_copy": rate / bound,
+            "node_updates_per_s": rate, "copy_nodes_per_s": bound, "over_copy": ratio,
+            "rounds": [{"over_copy": r, "s_per_step": s, "copy_nodes_per_s": c} for r, s, c, _ in got],
             "profile_ms": prof, "profile_steps": profile_steps,
             "row_and_reads_share": (prof["row"] + prof["reads"]) / prof["step"]}
 
@@ -141,23 +147,25 @@ def measure(case: str, arch: str | None = None, profile_steps: int = 10) -> dict
 def line(r: dict) -> str:
     p = r["profile_ms"]
     phases = ", ".join(f"{g} {p[g]:.1f}" for g in PHASE_GROUPS)
+    rounds = ", ".join(f"{x['over_copy']:.2f}" for x in r["rounds"])
     return (f"user run {r['case']} ({r['nodes']:,} nodes, {r['precision']}, {r['substeps']} substep(s), "
             f"{r['n_sensors']:,} sensors, {r['n_robots']} robots): {1e3 * r['s_per_step']:.1f} ms/step = "
             f"{r['node_updates_per_s'] / 1e9:.2f} G node-updates/s, copy bound {r['copy_nodes_per_s'] / 1e9:.2f} G: "
-            f"{r['over_copy']:.2f}x; profile ms/step: {phases} of {p['step']:.1f}; row + reads "
-            f"{100 * r['row_and_reads_share']:.0f} %")
+            f"{r['over_copy']:.2f}x (median of {len(r['rounds'])} rounds: {rounds}); profile ms/step: {phases} "
+            f"of {p['step']:.1f}; row + reads {100 * r['row_and_reads_share']:.0f} %")
 
 
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     ap.add_argument("--case", nargs="*", default=["field_4096", "large_4096"], choices=sorted(CASES))
     ap.add_argument("--arch", default=None)
+    ap.add_argument("--rounds", type=int, default=3, help="rounds of (copy bound, two runs); the median is kept")
     ap.add_argument("--out", default="benchmarks/user_run.json")
     args = ap.parse_args(argv)
     rows = []
     for case in args.case:
         print(f"user_run: {case} ...", file=sys.stderr, flush=True)
-        rows.append(measure(case, args.arch))
+        rows.append(measure(case, args.arch, rounds=args.rounds))
         print(line(rows[-1]), flush=True)
     out = Path(args.out)
     out.parent.mkdir(parents=True, exist_ok=True)

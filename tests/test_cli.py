@@ -222,6 +222,7 @@ def test_a_user_run_row_takes_the_rate_from_two_run_lengths(monkeypatch):
     monkeypatch.setattr(runtime, "ensure", lambda *a, **k: None)
     monkeypatch.setattr(user_run, "stepping_s", lambda cfg, sets, prec, steps, dt, arch: 3.0 + 0.004 * steps)
     monkeypatch.setattr(user_run, "copy_bound", lambda n, prec: 5e8)
+    # (three rounds, all alike here: the median round is any of them)
     prof = {"stencil": 3.0, "row": 0.5, "reads": 0.3, "cells": 0.1, "control": 0.0, "robots": 0.1, "step": 4.0}
     monkeypatch.setattr(user_run, "phase_profile", lambda sc, n: (prof, SimpleNamespace(n_sensors=841, n_robots=4)))
     r = user_run.measure("field_1024")
@@ -229,7 +230,9 @@ def test_a_user_run_row_takes_the_rate_from_two_run_lengths(monkeypatch):
     assert r["node_updates_per_s"] == pytest.approx(1024 * 1024 / 0.004)
     assert r["over_copy"] == pytest.approx(1024 * 1024 / 0.004 / 5e8)
     assert r["row_and_reads_share"] == pytest.approx(0.2)
-    assert "0.52x" in user_run.line(r) and "row + reads 20 %" in user_run.line(r)
+    text = user_run.line(r)
+    assert "0.52x (median of 3 rounds: 0.52, 0.52, 0.52)" in text and "row + reads 20 %" in text
+    assert "stencil 3.0, row 0.5, reads 0.3, cells 0.1, control 0.0, robots 0.1 of 4.0" in text
 
 
 def test_no_help_text_promises_a_time():

@@ -72,7 +72,7 @@ def build_parser() -> argparse.ArgumentParser:
 
     p = sub.add_parser("compare", help="runs side by side: sensor-sum and safe-share figures, a table of their numbers")
     p.add_argument("dirs", nargs="+", metavar="RUN_DIR", help="run folders (taichi-mas run --out), the first drawn red")
-    p.add_argument("--out", required=True, help="folder for sensor_sum.png, safe.png, compare.md, compare.json")
+    p.add_argument("--out", required=True, help="folder for sensor_sum.png, safe.png, metrics.png, compare.md, compare.json")
 
     p = sub.add_parser("bench", help="performance matrix against NumPy/SciPy baselines (JSON + table)")
     p.add_argument("--quick", action="store_true",

@@ -13,6 +13,7 @@ from . import checkpoint as ckpt, config as cfg, interrupt, metrics
 from .controllers import keep_source
 from .layouts import sensor_positions, source_positions
 from .render.animation import FrameRecorder
+from .render.figures import MODE_STYLE, RunFiles, fig_metrics, law_label
 from .runtime import current, versions
 from .simulation import Simulation
 from .trackers import Progress, Snapshots, default_trackers, update_count
@@ -182,6 +183,9 @@ def run_scenario(sc: cfg.Scenario, out: str | Path | None = None, quiet: bool = 
                 (out / "snapshots.npz").unlink(missing_ok=True)
             res.files = ["series.csv", "summary.json", "run_info.json"] + (["snapshots.npz"] if snaps.saved else [])
             metrics.write_json(out / "summary.json", summary)
+            if frames is not None:  # render on: the animation, and the numbers over time as a picture
+                write_metrics_png(out / "metrics.png", sc, rows, sim.shape, summary)
+                res.files.append("metrics.png")
             metrics.write_json(out / "run_info.json", info)
             if ck is not None:
                 ck.done()  # only now: a failure while writing leaves the checkpoint to resume from
@@ -190,6 +194,15 @@ def run_scenario(sc: cfg.Scenario, out: str | Path | None = None, quiet: bool = 
         raise KeyboardInterrupt(f"interrupted ({interrupt.name()}) while the results were written"
                                 + (f" to {out}" if out is not None else "") + "; "
                                 + (ck.what_is_saved() if ck is not None else "nothing was saved")) from None
+
+
+def write_metrics_png(path: Path, sc, rows, shape, summary: dict) -> Path:
+    """metrics.png of a run from its rows in memory (render.figures.fig_metrics)."""
+    names = metrics.column_names(shape.n_robots, shape.gabriel)
+    data = metrics.select_columns(rows, shape.n_robots, shape.gabriel)
+    series = {n: data[:, k] for k, n in enumerate(names)}
+    run = RunFiles(path.parent, series, summary, sc, None)
+    return fig_metrics({"run": run}, path, {"run": (law_label(sc), *MODE_STYLE["cvt"][1:])})
 
 
 def _finite(x) -> bool:

@@ -93,6 +93,7 @@ def test_compare_tables_each_runs_own_numbers(tmp_path):
     md = (tmp_path / "compare.md").read_text()
     assert "| paper_icma05 | `cvt` | 34.0% |" in md and "never" in md  # uniform never reaches 90 % safe
     assert (tmp_path / "sensor_sum.png").stat().st_size > 10_000
+    assert (tmp_path / "metrics.png").stat().st_size > 10_000  # both runs in the panels of a run's metrics.png
 
 
 def test_compare_refuses_a_folder_that_is_not_a_run(tmp_path):

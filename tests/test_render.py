@@ -350,7 +350,7 @@ def test_mp4_without_imageio_ffmpeg_is_a_config_error(tmp_path):
 
 FIGURES = ["fig01_layout.png", "fig02_frame_t1.0s.png", "fig03_frame_t1.3s.png", "fig04_frame_t1.8s.png",
            "fig05_frame_t3.9s.png", "fig06_obstacle_distance.png", "fig07_trajectories.png",
-           "fig08_sensor_sum.png", "fig09_voronoi.png", "fig10_safe.png", "fig11_ledger.png"]
+           "fig08_sensor_sum.png", "fig09_voronoi.png", "fig10_safe.png", "fig11_ledger.png", "metrics.png"]
 
 
 def test_every_figure_is_drawn_from_the_files(tmp_path):
@@ -363,6 +363,8 @@ def test_every_figure_is_drawn_from_the_files(tmp_path):
         sc = config.load(PAPER, base + [f"control.mode={mode}"])
         res = run_scenario(sc, tmp_path / mode, quiet=True, render=mode == "cvt")
     assert res.summary["config"]["control"]["mode"] == "uncontrolled"
+    assert (tmp_path / "cvt" / "metrics.png").is_file()  # a run with rendering on draws its own
+    assert not (tmp_path / "uniform" / "metrics.png").exists()  # and one without, none
     paper = plot_dir(tmp_path)
     assert sorted(p.name for p in paper) == sorted(FIGURES)
     for p in paper:
@@ -415,3 +417,67 @@ def test_no_snapshots_leaves_no_snapshot_file_of_an_earlier_run(tmp_path):
     assert (tmp_path / "snapshots.npz").is_file()
     res = run_scenario(config.load(PAPER, ["time.T=0.1", "render.snapshots=[]"]), tmp_path, quiet=True, render=False)
     assert not (tmp_path / "snapshots.npz").exists() and "snapshots.npz" not in res.files
+
+
+def _metrics_run(n_robots, t_react=0.3, T=1.0):
+    """A RunFiles of made-up series: every column metrics.png reads."""
+    from types import SimpleNamespace
+
+    from taichi_mas.render.figures import RunFiles
+
+    t = np.linspace(0.0, T, 51)
+    s = {"t": t, "sensor_sum": np.sin(3 * t) + 2, "mass": 1 + t, "safe_fraction": 0.5 + 0.4 * t,
+         "overdose_fraction": 0.1 * t, "source_in": t, "released": 0.5 * t, "boundary_out": 0.1 * t}
+    for i in range(1, n_robots + 1):
+        s[f"u_{i}"] = 0.01 * i * t
+    sc = SimpleNamespace(robots=SimpleNamespace(t_react=t_react), time=SimpleNamespace(T=T))
+    return RunFiles(None, s, {"final_over_peak": 0.5, "final_safe_fraction": 0.9}, sc, None)
+
+
+@pytest.mark.parametrize("n_robots", [4, 40])
+def test_metrics_png_draws_every_number_with_its_unit(n_robots):
+    from taichi_mas.render.figures import MANY_ROBOTS, metrics_figure
+
+    run = _metrics_run(n_robots)
+    fig = metrics_figure({"run": run})
+    axes = {ax.get_title(): ax for ax in fig.axes if ax.get_title()}
+    units = {k: ax.get_ylabel() for k, ax in axes.items()}
+    assert units == {"Sum of the sensor readings": "\u03a3 readings [mass/area]", "Mass of the field": "mass",
+                     "Sensors in the safe band (thick) and overdosed (thin)": "sensors [%]",
+                     "Where the mass went (cumulative)": "mass", "Release rate of the robots": "u [mass/s]"}
+    s = run.series
+
+    def curves(ax):  # the data lines, without the reaction-time marker (x constant)
+        return [ln for ln in ax.get_lines() if np.ptp(ln.get_xdata()) > 0]
+
+    def marker(ax):
+        return [ln for ln in ax.get_lines() if np.ptp(ln.get_xdata()) == 0]
+
+    assert np.array_equal(curves(axes["Sum of the sensor readings"])[0].get_ydata(), s["sensor_sum"])
+    assert np.array_equal(curves(axes["Mass of the field"])[0].get_ydata(), s["mass"])
+    safe = curves(axes["Sensors in the safe band (thick) and overdosed (thin)"])
+    assert np.allclose(safe[0].get_ydata(), 100 * s["safe_fraction"]) and np.allclose(safe[1].get_ydata(),
+                                                                                        100 * s["overdose_fraction"])
+    ledger = [ln.get_ydata() for ln in curves(axes["Where the mass went (cumulative)"])]
+    assert all(np.array_equal(a, s[k]) for a, k in zip(ledger, ("source_in", "released", "boundary_out")))
+    u = curves(axes["Release rate of the robots"])
+    if n_robots <= MANY_ROBOTS:  # a line per robot
+        assert len(u) == n_robots and np.array_equal(u[-1].get_ydata(), s[f"u_{n_robots}"])
+    else:  # their mean (and the band from least to largest)
+        want = np.mean([s[f"u_{i}"] for i in range(1, n_robots + 1)], axis=0)
+        assert len(u) == 1 and np.allclose(u[0].get_ydata(), want)
+    for ax in axes.values():  # the reaction time, on every panel
+        assert [m.get_xdata()[0] for m in marker(ax)] == [0.3]
+
+
+def test_metrics_png_of_several_runs_marks_each_reaction_time(tmp_path):
+    from taichi_mas.render.figures import fig_metrics, metrics_figure
+
+    runs = {"a": _metrics_run(3, t_react=0.2), "b": _metrics_run(3, t_react=0.5)}
+    styles = {"a": ("a", "#c0392b", "-"), "b": ("b", "#1e8449", "--")}
+    fig = metrics_figure(runs, styles)
+    mass = next(ax for ax in fig.axes if ax.get_title() == "Mass of the field")
+    assert sorted(ln.get_xdata()[0] for ln in mass.get_lines() if np.ptp(ln.get_xdata()) == 0) == [0.2, 0.5]
+    assert len([ln for ln in mass.get_lines() if np.ptp(ln.get_xdata()) > 0]) == 2
+    path = fig_metrics(runs, tmp_path / "metrics.png", styles)
+    assert path.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"

@@ -3,7 +3,8 @@
 Reads only the files each run wrote (series.csv, summary.json), so any runs
 of one domain can be compared (a control law of one's own against the
 paper's, docs/model.md §14): DIR/sensor_sum.png and DIR/safe.png draw
-every run's curve, and DIR/compare.md / compare.json hold the numbers of
+every run's curve, DIR/metrics.png every run in the layout of a run's own
+metrics.png, and DIR/compare.md / compare.json hold the numbers of
 :data:`COLUMNS`, each read from the run's summary.json.
 """
 
@@ -12,7 +13,7 @@ from __future__ import annotations
 import json
 from pathlib import Path
 
-from .figures import SAFE_TITLE, SUM_TITLE, fig_safe, fig_sensor_sum, load_run
+from .figures import SAFE_TITLE, SUM_TITLE, fig_metrics, fig_safe, fig_sensor_sum, load_run
 
 COLOURS = ("#c0392b", "#1e8449", "#7d3c98", "#2471a3", "#ca6f1e", "#555555")
 LINES = ("-", "--", "-.", ":")
@@ -75,7 +76,8 @@ def compare(runs: dict, out: Path) -> list[Path]:
               for i, (k, r) in enumerate(runs.items())}
     out = Path(out)
     paths = [fig_sensor_sum(runs, out / "sensor_sum.png", styles, title=SUM_TITLE),
-             fig_safe(runs, out / "safe.png", styles, title=SAFE_TITLE)]
+             fig_safe(runs, out / "safe.png", styles, title=SAFE_TITLE),
+             fig_metrics(runs, out / "metrics.png", styles, title="The runs over time")]
     rows = {k: {"dir": str(r.dir), "law": law_of(r.summary),
                 **{h: f(r.summary) for h, f, _ in COLUMNS}} for k, r in runs.items()}
     (out / "compare.json").write_text(json.dumps(rows, indent=2) + "\n")

@@ -133,7 +133,9 @@ def plot_dir(d: Path) -> list[Path]:
                  fig_voronoi(main, d / "fig09_voronoi.png", paper),
                  fig_safe(runs, d / "fig10_safe.png", styles,
                           _title(10, "Comparison of two robot deployment methods", paper, SAFE_TITLE)),
-                 fig_ledger(main, d / "fig11_ledger.png", paper)):
+                 fig_ledger(main, d / "fig11_ledger.png", paper),
+                 fig_metrics(runs, d / "metrics.png", styles,
+                             "The paper's three runs over time" if paper else "The run's numbers over time")):
         if path is not None:
             out.append(path)
     return out
@@ -458,6 +460,101 @@ def fig_ledger(run: RunFiles, path: Path, paper: bool = True) -> Path | None:
     return _save(fig, path)
 
 
+# --- metrics.png: every run's numbers over time -------------------------------------------
+
+MANY_ROBOTS = 16  # more robots than this: metrics.png draws their mean release rate and its range, not each
+LEDGER_TERMS = (("source_in", "in from the sources", "tab:red", "-"),
+                ("released", "neutraliser released", "tab:blue", "--"),
+                ("boundary_out", "out through the boundary", "tab:green", ":"))
+
+
+def robot_release(series: dict) -> np.ndarray:
+    """(rows, robots) each robot's release rate u_i [mass/s] from the series' u_1, u_2, ... columns."""
+    cols = sorted((int(k[2:]), k) for k in series if k.startswith("u_") and k[2:].isdigit())
+    if not cols:
+        return np.zeros((len(series["t"]), 0))
+    return np.stack([series[k] for _, k in cols], axis=1)
+
+
+def metrics_figure(runs: dict, styles: dict | None = None, title: str = "The run's numbers over time"):
+    """The figure of metrics.png (not saved): against time, for every run,
+    the sensor sum, the field's mass, the safe and overdosed shares, the
+    ledger's cumulative terms and the robots' release rates, each panel with
+    its unit; a dotted line at each run's reaction time (robots.t_react)."""
+    fig = _figure(11.0, 8.0)
+    fig.suptitle(title, fontsize=11)
+    grid = fig.add_gridspec(3, 2, left=0.08, right=0.98, bottom=0.07, top=0.92, hspace=0.45, wspace=0.22)
+    ax_sum, ax_mass, ax_safe, ax_ledger, ax_u = (fig.add_subplot(grid[r, c]) for r, c in
+                                                  ((0, 0), (0, 1), (1, 0), (1, 1), (2, 0)))
+    several = len(runs) > 1
+    for key, run in runs.items():
+        s = run.series
+        label, colour, ls = _style(key, styles)
+        t = s["t"]
+        ax_sum.plot(t, s["sensor_sum"], color=colour, ls=ls, lw=1.5, label=label)
+        ax_mass.plot(t, s["mass"], color=colour, ls=ls, lw=1.5, label=label)
+        ax_safe.plot(t, 100 * s["safe_fraction"], color=colour, ls=ls, lw=1.5, label=label)
+        if "overdose_fraction" in s:  # thin, in the run's colour
+            ax_safe.plot(t, 100 * s["overdose_fraction"], color=colour, ls=ls, lw=0.7, alpha=0.8)
+        if "source_in" in s:
+            for col, what, c, tls in LEDGER_TERMS:
+                # one run: a colour per term; several: a colour per run, a line style per term
+                ax_ledger.plot(t, s[col], color=colour if several else c, ls=tls, lw=1.4,
+                               label=(label if col == "source_in" else None) if several else what)
+        u = robot_release(s)
+        if u.shape[1] and u.shape[1] <= MANY_ROBOTS and not several:
+            for i in range(u.shape[1]):
+                ax_u.plot(t, u[:, i], color=_rc(i), lw=1.1, label=f"robot {i + 1}")
+        elif u.shape[1]:
+            ax_u.plot(t, u.mean(axis=1), color=colour, ls=ls, lw=1.5, label=f"{label}: mean of {u.shape[1]}")
+            ax_u.fill_between(t, u.min(axis=1), u.max(axis=1), color=colour, alpha=0.18, lw=0,
+                              label=f"{label}: least to largest")
+        t_react = run.sc.robots.t_react
+        for ax in (ax_sum, ax_mass, ax_safe, ax_ledger, ax_u):
+            ax.axvline(t_react, color=colour if several else "0.35", ls=":", lw=1.0,
+                       label=("robots react" if ax is ax_sum and not several else None))
+    if several:  # the line styles of the ledger's terms
+        for _, what, _, tls in LEDGER_TERMS:
+            ax_ledger.plot([], [], color="0.3", ls=tls, lw=1.4, label=what)
+    T = max(r.sc.time.T for r in runs.values())
+    panels = ((ax_sum, "Sum of the sensor readings", "Σ readings [mass/area]"),
+              (ax_mass, "Mass of the field", "mass"),
+              (ax_safe, "Sensors in the safe band (thick) and overdosed (thin)", "sensors [%]"),
+              (ax_ledger, "Where the mass went (cumulative)", "mass"),
+              (ax_u, "Release rate of the robots", "u [mass/s]"))
+    for ax, name, unit in panels:
+        ax.set_xlim(0, T)
+        ax.set_title(name, fontsize=9)
+        ax.set_xlabel("t [s]", fontsize=8)
+        ax.set_ylabel(unit, fontsize=8)
+        ax.tick_params(labelsize=7)
+        ax.grid(alpha=0.3)
+        if ax.get_legend_handles_labels()[0]:
+            ax.legend(fontsize=6, loc="best")
+    ax_safe.set_ylim(-2, 102)
+    notes = fig.add_subplot(grid[2, 1])
+    notes.axis("off")
+    lines = []
+    for key, run in runs.items():
+        sm = run.summary
+        label = _style(key, styles)[0]
+        if "final_over_peak" in sm:
+            fop = sm["final_over_peak"]
+            ok = fop is not None and math.isfinite(fop)
+            lines += [label, f"    sensor sum at the end: {f'{100 * fop:.1f} %' if ok else '-'} of its peak",
+                      f"    safe sensors at the end: {100 * sm['final_safe_fraction']:.1f} %"]
+    lines = lines[:12]  # four runs' numbers fit; compare.md holds every run's
+    lines.append("dotted vertical line: the robots' reaction time (robots.t_react)")
+    notes.text(0.0, 1.0, "\n".join(lines), fontsize=8, va="top")
+    return fig
+
+
+def fig_metrics(runs: dict, path: Path, styles: dict | None = None,
+                title: str = "The run's numbers over time") -> Path:
+    """metrics.png: :func:`metrics_figure`, saved."""
+    return _save(metrics_figure(runs, styles, title), path)
+
+
 __all__ = ["plot_dir", "load_run", "RunFiles", "scenario_from_summary", "voronoi_cells", "fig_layout",
            "fig_frames", "fig_obstacle_distance", "fig_trajectories", "fig_sensor_sum", "fig_voronoi",
-           "fig_safe", "fig_ledger", "PAPER_MODES"]
+           "fig_safe", "fig_ledger", "fig_metrics", "metrics_figure", "PAPER_MODES"]

@@ -70,7 +70,7 @@ def build_parser() -> argparse.ArgumentParser:
     p = sub.add_parser("plot", help="redraw the figures of a run (or of `paper`) folder without rerunning")
     p.add_argument("dir", help="a folder written by taichi-mas run --out or taichi-mas paper --out")
 
-    p = sub.add_parser("compare", help="runs side by side: sensor-sum and safe-share figures, a table of their numbers")
+    p = sub.add_parser("compare", help="runs side by side: sensor-sum, safe-share and metrics figures, a table of their numbers")
     p.add_argument("dirs", nargs="+", metavar="RUN_DIR", help="run folders (taichi-mas run --out), the first drawn red")
     p.add_argument("--out", required=True, help="folder for sensor_sum.png, safe.png, metrics.png, compare.md, compare.json")
 

@@ -65,6 +65,20 @@ def run_info_of(sim: Simulation) -> dict:
             "versions": versions()}
 
 
+RENDER_PARTS = ("capture", "draw", "encode")  # FrameRecorder's timings: view + read-back, frame kernels, GIF
+
+
+def render_shares(timing: dict, stepping_s: float) -> dict:
+    """The animation's parts as shares of the stepping time (run_info.json's
+    render.share_of_stepping): capture (the field resampled to the view and
+    read back), draw (the frame's kernels and its read-back), encode (the
+    GIF or mp4), and their total; empty when no step took time."""
+    if stepping_s <= 0:
+        return {}
+    shares = {k: timing[f"{k}_time_s"] / stepping_s for k in RENDER_PARTS}
+    return {**shares, "total": timing["render_time_s"] / stepping_s}
+
+
 def shown_path(p: str | Path) -> str:
     """p relative to the working directory when it lies inside it (files
     written into the repository name no one's home directory)."""
@@ -172,6 +186,7 @@ def run_scenario(sc: cfg.Scenario, out: str | Path | None = None, quiet: bool = 
                 info["resumed_at_step"] = resume["n"]
         if frames is not None:
             summary["render"], info["render"] = frames.report()
+            info["render"]["share_of_stepping"] = render_shares(info["render"], sim.wall_time_s)
         res = Result(sc, rows, summary, snaps.saved, Path(out) if out else None, info)
         if out is not None:
             out = Path(out)
@@ -245,8 +260,11 @@ def one_screen(summary: dict, info: dict, out: Path | None = None, files: list |
                          + f" (the 3 closest of {len(d)} robots; {inside} went inside an obstacle, d < 0)" + tail)
     if "render" in s:
         r = s["render"]
+        sh = info["render"].get("share_of_stepping") or {}
+        shares = (f"; {100 * sh['total']:.0f} % of the stepping time: "
+                  + ", ".join(f"{k} {100 * sh[k]:.0f} %" for k in RENDER_PARTS) if sh else "")
         lines.append(f"animation       {r['path']} ({r['frames']} frames, {r['bytes'] / 1e6:.2f} MB, "
-                     f"{info['render']['ms_per_frame']:.1f} ms/frame)")
+                     f"{info['render']['ms_per_frame']:.1f} ms/frame{shares})")
     if out is not None:
         lines.append(f"wrote           {out}/" + ", ".join(files or ["series.csv", "summary.json", "run_info.json"]))
     return "\n".join(lines)

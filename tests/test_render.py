@@ -362,6 +362,14 @@ def test_every_figure_is_drawn_from_the_files(tmp_path):
     for mode in ("cvt", "uniform", "uncontrolled"):
         sc = config.load(PAPER, base + [f"control.mode={mode}"])
         res = run_scenario(sc, tmp_path / mode, quiet=True, render=mode == "cvt")
+        if mode == "cvt":  # the animation's time as shares of the stepping time, in run_info.json and on screen
+            from taichi_mas.runner import one_screen
+
+            r, step_s = res.run_info["render"], res.run_info["wall_time_s"]
+            assert r["share_of_stepping"]["total"] == pytest.approx(r["render_time_s"] / step_s)
+            assert r["share_of_stepping"]["draw"] == pytest.approx(r["draw_time_s"] / step_s)
+            assert f"{100 * r['share_of_stepping']['total']:.0f} % of the stepping time: capture " in \
+                one_screen(res.summary, res.run_info, tmp_path / mode, res.files)
     assert res.summary["config"]["control"]["mode"] == "uncontrolled"
     assert (tmp_path / "cvt" / "metrics.png").is_file()  # a run with rendering on draws its own
     assert not (tmp_path / "uniform" / "metrics.png").exists()  # and one without, none
@@ -481,3 +489,11 @@ def test_metrics_png_of_several_runs_marks_each_reaction_time(tmp_path):
     assert len([ln for ln in mass.get_lines() if np.ptp(ln.get_xdata()) > 0]) == 2
     path = fig_metrics(runs, tmp_path / "metrics.png", styles)
     assert path.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+
+
+def test_the_render_shares_are_of_the_stepping_time():
+    from taichi_mas.runner import render_shares
+
+    t = {"capture_time_s": 0.1, "draw_time_s": 0.4, "encode_time_s": 0.5, "render_time_s": 1.0}
+    assert render_shares(t, 4.0) == pytest.approx({"capture": 0.025, "draw": 0.1, "encode": 0.125, "total": 0.25})
+    assert render_shares(t, 0.0) == {}  # no step took time: no share to give

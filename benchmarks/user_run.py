@@ -19,8 +19,10 @@ Two numbers per case, both for the whole step as a user runs it:
   per step: stencil (advance_field), row (record and close_step), reads
   (read), cells (update_cells), control, robots (move).
 
-The cases (``CASES``): the 4096^2 field-only run of the paper's config (f32)
-and configs/large_4096.toml (f64). Usage::
+The cases (``CASES``): ``field_4096``, the paper's config on a 4096^2 grid
+with the robots idle (control.mode = uncontrolled, f32: the field's cost
+alone); ``large_4096``, configs/large_4096.toml (f64); ``field_1024``, the
+first at 1024^2 (what ``taichi-mas bench --quick`` runs). Usage::
 
     python benchmarks/user_run.py [--case field_4096 large_4096] [--rounds 3] [--out benchmarks/user_run.json]
 """

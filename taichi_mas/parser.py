@@ -41,12 +41,12 @@ def build_parser() -> argparse.ArgumentParser:
                     help="print the version and exit")
     sub = ap.add_subparsers(dest="cmd", required=True)
 
-    p = sub.add_parser("run", help="run a scenario config; writes series.csv, summary.json, snapshots, animation")
+    p = sub.add_parser("run", help="run a scenario config; writes series.csv, summary.json, snapshots, animation, metrics.png")
     p.add_argument("config", nargs="?", help="the scenario (TOML); with --resume, optional: it must be the checkpoint's")
     p.add_argument("--resume", metavar="DIR", default=None,
                    help="go on with the interrupted run whose --out was DIR, from DIR/checkpoint.pkl")
     p.add_argument("--out", default=None, help="output folder (default: out/<config file name without .toml>)")
-    p.add_argument("--no-render", action="store_true", help="skip the animation")
+    p.add_argument("--no-render", action="store_true", help="skip the animation and metrics.png")
     p.add_argument("--discard-checkpoint", action="store_true",
                    help="start again in an --out that holds an unfinished run's checkpoint, deleting it")
     _common(p)

@@ -35,7 +35,8 @@ def outputs(d: Path) -> dict:
     # the same bytes but for the output folder's name (the animation's path)
     summary = (d / "summary.json").read_bytes().replace(str(d).encode(), b"OUT")
     return {"series": (d / "series.csv").read_bytes(), "summary": summary,
-            "gif": (d / "paper_icma05.gif").read_bytes(), "snapshots": (d / "snapshots.npz").exists()}
+            "gif": (d / "paper_icma05.gif").read_bytes(), "metrics": (d / "metrics.png").read_bytes(),
+            "snapshots": (d / "snapshots.npz").exists()}
 
 
 @pytest.fixture(scope="module")
@@ -69,6 +70,7 @@ def test_an_interrupted_run_resumes_bit_for_bit(tmp_path, uninterrupted):
     assert got["series"] == uninterrupted["series"]
     assert got["summary"] == uninterrupted["summary"]
     assert got["gif"] == uninterrupted["gif"]
+    assert got["metrics"] == uninterrupted["metrics"]
     assert not ck.exists()
 
 

@@ -497,3 +497,21 @@ def test_the_render_shares_are_of_the_stepping_time():
     t = {"capture_time_s": 0.1, "draw_time_s": 0.4, "encode_time_s": 0.5, "render_time_s": 1.0}
     assert render_shares(t, 4.0) == pytest.approx({"capture": 0.025, "draw": 0.1, "encode": 0.125, "total": 0.25})
     assert render_shares(t, 0.0) == {}  # no step took time: no share to give
+
+
+def test_a_resumed_animation_keeps_the_time_spent_before(tmp_path):
+    # run_info.json's render timings and shares of a resumed run count the
+    # frames drawn before the interrupt: the timings travel in the checkpoint
+    from taichi_mas.render.animation import FrameRecorder
+    from taichi_mas.simulation import Simulation
+
+    sc = config.load(PAPER, ["time.T=0.1"])
+    sim = Simulation(sc)
+    rec = FrameRecorder(sc, tmp_path, quiet=True)
+    rec.initialize(sim)
+    rec.t_capture, rec.t_draw, rec.t_encode = 0.25, 1.5, 0.5
+    again = FrameRecorder(sc, tmp_path, quiet=True)
+    again.initialize(sim)
+    again.restore_state(rec.checkpoint_state())
+    t = again.report()[1]
+    assert (t["capture_time_s"], t["draw_time_s"], t["encode_time_s"], t["render_time_s"]) == (0.25, 1.5, 0.5, 2.25)

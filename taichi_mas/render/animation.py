@@ -209,7 +209,7 @@ class FrameRecorder(Tracker):
     # --- checkpoints (taichi_mas/checkpoint.py) ------------------------------------------------
     _STATE = ("pending", "pending_bytes", "encoded", "max_abs", "numbers", "waiting", "row_stats", "_rows_seen",
               "n_frames", "fixed_early", "_done", "_palette", "norm", "trail", "trail_n", "_chunks", "_row",
-              "first_draw_s")
+              "first_draw_s", "t_capture", "t_draw", "t_encode")  # the timings too: a resumed run's shares
 
     def checkpoint_state(self) -> dict:
         """The frames so far and what the later ones need; an mp4 stream

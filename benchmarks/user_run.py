@@ -164,6 +164,8 @@ def main(argv=None) -> int:
     ap.add_argument("--rounds", type=int, default=3, help="rounds of (copy bound, two runs); the median is kept")
     ap.add_argument("--out", default="benchmarks/user_run.json")
     args = ap.parse_args(argv)
+    if args.rounds < 1:
+        ap.error(f"--rounds {args.rounds}: give at least 1 (each round is a copy bound and two runs)")
     rows = []
     for case in args.case:
         print(f"user_run: {case} ...", file=sys.stderr, flush=True)

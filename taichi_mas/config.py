@@ -212,13 +212,21 @@ class Render:
     enabled: bool = _key(True, "", "write an animation with `taichi-mas run` (--no-render: none)")
     stride: int = _key(25, "", "control steps between frames")
     fps: float = _key(20.0, "1/s", "frames per second of the animation, at most 100")
-    width: int = _key(1024, "px", "frame width (two panels side by side)")
+    width: int = _key(1024, "px", "frame width (the paper view: two panels side by side)")
     height: int = _key(512, "px", "frame height")
-    vmax: float = _key(0.0, "concentration", "colour range +-vmax; 0 = the run's largest |rho|, rounded up, "
-                                             "fixed for all frames")
-    max_view: int = _key(512, "", "field views are drawn from at most this many nodes a side")
+    vmax: float = _key(0.0, "concentration", "colour range +-vmax, fixed for all frames; 0 = chosen from the run, "
+                                             "rounded up: its largest |rho| (paper view), render.percentile (field "
+                                             "view)")
+    max_view: int = _key(512, "", "the paper view draws the field from at most this many nodes a side (the field "
+                                  "view aggregates every node)")
     palette_colors: int = _key(256, "", "GIF palette size (quantisation), 2..256")
     format: str = _key("gif", "", '"gif" | "mp4" (mp4 needs the extra mp4: imageio-ffmpeg)')
+    view: str = _key("auto", "", '"auto" | "paper" (3D surface beside the top view with cells) | "field" (the field '
+                                 'big, robots as dots); auto = field above 64 robots or 1024^2 nodes (docs/usage.md)')
+    window: tuple[float, ...] = _key((), "length", "field view: [x0, x1, y0, y1], the part of the domain shown; "
+                                                   "[] = all of it")
+    percentile: float = _key(95.0, "%", "field view: the colour range is this percentile of |rho| over the pixels "
+                                        "above the safe level, all frames (100 = the largest); render.vmax > 0 wins")
     snapshots: tuple[float, ...] = _key((0.6, 1.0, 1.3, 1.8, 3.0, 3.9, 4.2), "s",
                                         "times whose field is saved to snapshots.npz, with t = 0; [] = none")
 
@@ -573,6 +581,18 @@ def _coerce(typ, val, key: str, source: str):
 
 # --- validation -------------------------------------------------------------
 
+FIELD_VIEW_ROBOTS = 64  # render.view = "auto": more robots than this get the field view
+FIELD_VIEW_NODES = 1024 * 1024  # and so do grids of more nodes than this
+
+
+def render_view(sc) -> str:
+    """"paper" or "field": render.view, with "auto" resolved by the run's size."""
+    v = sc.render.view
+    if v == "auto":
+        return "field" if sc.n_robots > FIELD_VIEW_ROBOTS or sc.grid.nx * sc.grid.ny > FIELD_VIEW_NODES else "paper"
+    return v
+
+
 CHOICES = {
     "boundary.*.type": ("dirichlet", "robin"),
     "initial.type": ("zero", "gaussian", "file"),
@@ -584,6 +604,7 @@ CHOICES = {
     "voronoi.model": ("exact", "gabriel"),
     "run.engine": ("auto", "fused", "parallel", "gpu"),
     "render.format": ("gif", "mp4"),
+    "render.view": ("auto", "paper", "field"),
 }
 
 
@@ -896,6 +917,21 @@ def validate(sc: Scenario) -> None:
     _positive(s, "render.vmax", rd.vmax, allow_zero=True)
     for j, t in enumerate(rd.snapshots):
         _positive(s, f"render.snapshots[{j}]", t, allow_zero=True)
+    _choice(s, "render.view", rd.view, CHOICES["render.view"])
+    if not (0 < rd.percentile <= 100):
+        raise ConfigError(f"{s}: render.percentile = {rd.percentile:g} must be in (0, 100] (100 = the largest |rho|)",
+                          key="render.percentile")
+    if rd.window:
+        w = rd.window
+        if len(w) != 4 or not all(math.isfinite(v) for v in w):
+            raise ConfigError(f"{s}: render.window must be four numbers [x0, x1, y0, y1], got {list(w)}",
+                              key="render.window")
+        if not (0 <= w[0] < w[1] <= sc.grid.Lx and 0 <= w[2] < w[3] <= sc.grid.Ly):
+            raise ConfigError(f"{s}: render.window = {list(w)} must have 0 <= x0 < x1 <= {sc.grid.Lx:g} and "
+                              f"0 <= y0 < y1 <= {sc.grid.Ly:g} (grid.Lx, grid.Ly)", key="render.window")
+        if render_view(sc) != "field":
+            raise ConfigError(f"{s}: render.window needs the field view: set render.view = 'field'",
+                              key=("render.window", "render.view"))
     if not 2 <= rd.palette_colors <= 256:
         raise ConfigError(f"{s}: render.palette_colors must be in 2..256", key=f"render.palette_colors")
     _choice(s, "run.engine", sc.run.engine, CHOICES["run.engine"])

@@ -12,8 +12,8 @@ bound for lavapipe's per-thread iterations, the actuators' shares sorted by
 node), a 2048^2 field with 1 M sensors and 64 robots (past Vulkan's
 dispatch limit on every per-node and per-sensor loop), a batch of four
 members, tests/data/skewed.toml (Robin and Dirichlet
-walls on a 37 x 23 grid, also compared with the NumPy reference), and one
-rendered frame.
+walls on a 37 x 23 grid, also compared with the NumPy reference), one
+rendered frame of the paper's view and one of the field view.
 On Vulkan every case runs the GPU driver; on the CPU the fused or parallel
 driver, so the comparison crosses backend and driver.
 
@@ -138,6 +138,18 @@ def test_portable_functions_on_the_device_are_within_one_ulp(lane, name):
 
 def test_a_rendered_frame_is_the_cpu_s(lane):
     np.testing.assert_array_equal(lane["device"]["frame"], lane["cpu"]["frame"])
+
+
+def test_a_field_view_frame_is_the_cpu_s(lane):
+    """The field view draws on the device too: its aggregated pixels are the
+    CPU's exactly, and the frame nearly so. Measured on lavapipe: 2 of
+    327,680 pixels differ, both inside a sensor's dot, where overlays meet
+    and their antialiased coverage (8 bits, from f64 distances) rounds
+    differently on the two arches."""
+    dev, cpu = lane["device"]["field_frame"], lane["cpu"]["field_frame"]
+    assert dev.shape == cpu.shape
+    assert np.count_nonzero(np.any(dev != cpu, axis=-1)) <= 1e-4 * dev.shape[0] * dev.shape[1]
+    assert np.array_equal(lane["device"]["field_agg"], lane["cpu"]["field_agg"])
 
 
 def spirv_modules(cache: Path):

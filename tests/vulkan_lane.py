@@ -76,6 +76,17 @@ def main(arch: str, out: str) -> int:
             "obstacles": np.array([[0.5, 0.5]]), "sources": np.array([[0.7, 0.4]])}
     res["frame"] = render_frame(data, sc, text=False)
     print(f"{arch} frame {res['frame'].shape}", flush=True)
+    # the field view of a large grid's field (aggregated pixels, dots, cell edges), likewise
+    from taichi_mas.render import fieldview
+
+    fsc = config.load(PAPER, ["render.view='field'", "grid.nx=1500", "grid.ny=1200", "render.width=640",
+                              "render.height=512"])
+    x, y = np.meshgrid(np.linspace(0, 1, 1500), np.linspace(0, 1, 1200), indexing="ij")
+    big = np.exp(-((x - 0.7) ** 2 + (y - 0.4) ** 2) / 2e-6) - 0.2 * np.exp(-((x - 0.2) ** 2 + (y - 0.7) ** 2) / 0.01)
+    res["field_frame"] = fieldview.render_frame({**data, "rho": big, "release": np.array([0.0, 1e-3, 2e-3, 4e-3]),
+                                                 "inside": np.array([False, True, False, False])}, fsc, text=False)
+    res["field_agg"] = fieldview.get_renderer(fieldview.layout_of(fsc)).view.to_numpy()
+    print(f"{arch} field-view frame {res['field_frame'].shape}", flush=True)
     # the portable exp, log and cos (what Vulkan's kernels use) on this arch
     import test_fmath
 

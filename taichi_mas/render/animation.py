@@ -7,12 +7,20 @@ the series row of that step, as series.csv has them (noise included). The row
 of step n is recorded when the run goes on past n, so a frame waits for its row
 before it is drawn.
 
+Two views (render.view, config.render_view): the paper's (raster.Renderer)
+and the field view (fieldview.FieldRenderer), whose captured "view" is the
+map's aggregated pixels rather than a resampled field.
+
 The colour range is fixed for the run (so frames are comparable):
-``render.vmax`` when it is > 0, else max |rho| over all frames, rounded up to
-a readable number (:func:`colormap.choose_norm`). To know that maximum, the
-views (at most ``max_view`` nodes a side, f32) are kept until the run ends
+``render.vmax`` when it is > 0, else, rounded up to a readable number, max
+|rho| over all frames (the paper's view, :func:`colormap.choose_norm`) or a
+percentile of the polluted pixels of all frames (the field view,
+:func:`colormap.percentile_norm`). To know it, the views (f32: at most
+``max_view`` nodes a side, or the map's pixels) are kept until the run ends
 and drawn then; should they outgrow ``BUFFER_BYTES``, the range is fixed from
-the frames kept so far and every later frame is drawn at once. One palette
+the frames kept so far and every later frame is drawn at once. Before the
+first step the kernels of a capture and of a frame are compiled (one frame
+drawn unseen), timed as ``warm_up_s`` apart from the frames' own times. One palette
 serves the whole GIF: a median cut of a few sample frames plus every overlay
 colour, so colours do not flicker between frames, and Pillow stores each frame
 as the pixels that changed (the rest transparent).
@@ -25,11 +33,12 @@ from pathlib import Path
 import numpy as np
 
 from .. import engine, fields, mobile
+from ..config import render_view
 from ..errors import CheckpointError, ConfigError
 from ..layouts import obstacle_positions, source_positions
 from ..trackers import Tracker
 from . import colormap as cm
-from . import raster, shading
+from . import fieldview, raster, shading
 from . import text as tx
 
 BUFFER_BYTES = 256 * 2 ** 20  # views kept before the colour range must be fixed
@@ -82,6 +91,20 @@ def palette_image(pal: np.ndarray):
     return im
 
 
+def reserved_field_colours(n_colours: int, signed: bool) -> np.ndarray:
+    """The field view's reserved colours: its overlays and text, greys, the
+    release ramp, then evenly spaced entries of its colour table (flat: no
+    shading), together at most 80 % of the palette (as reserved_colours)."""
+    cols = list(cm.INK.values()) + list(cm.FIELD_INK.values()) + [tx.TEXT, tx.MUTED, tuple(255 * v for v in shading.BG)]
+    cols = np.vstack([np.asarray(cols, dtype=np.float64), cm.release_ramp(), np.linspace(40, 250, 8)[:, None].repeat(3, 1)])
+    budget = int(0.8 * (n_colours - 1)) - len(cols)
+    table = cm.diverging(cm.N_LUT) if signed else cm.sequential(cm.N_LUT)
+    parts = [cols]
+    if budget >= 3:
+        parts.append(table[np.unique(np.linspace(0, cm.N_LUT - 1, budget).round().astype(int))])
+    return np.clip(np.rint(np.vstack(parts)), 0, 255).astype(np.uint8)
+
+
 def reserved_colours(n_robots: int, n_colours: int) -> np.ndarray:
     """Colours the renderer makes whatever the field, most important first: the overlays and
     text, greys (backdrop, text edges), evenly spaced colour-table entries (top view, colour
@@ -118,10 +141,14 @@ class FrameRecorder(Tracker):
         self.quiet = quiet
         self.interval = rd.stride
         self.path = self.out_dir / f"{sc.name}.{rd.format}"
+        self.view_kind = render_view(sc)  # "paper" or "field"
+        self.flay = fieldview.layout_of(sc) if self.view_kind == "field" else None
         self.nvx, self.nvy = raster.view_size(sc.grid.nx, sc.grid.ny, rd.max_view)
         self.trail_every = max(1, rd.stride // TRAIL_POINTS_PER_FRAME)
         self.norm: cm.Norm | None = None
         self.scene: raster.Scene | None = None
+        self.fscene: fieldview.FieldScene | None = None  # the field view's range and tables
+        self.release_max = 0.0  # the largest release rate of the frames' rows (the field view's bar)
         self.pending: list = []  # (frame, trail counts, view) before the range is fixed
         self.pending_bytes = 0  # of the views in pending
         self.encoded: list = []  # palette indices per frame (gif)
@@ -132,6 +159,7 @@ class FrameRecorder(Tracker):
         self._rows_seen = 0  # rows of member 0 taken so far
         self.n_frames = 0
         self.t_capture = self.t_draw = self.t_encode = 0.0
+        self.t_warm_up = 0.0  # compiling the kernels and one unseen frame, before the first step
         self.first_draw_s = 0.0
         self.bytes = 0
         self.fixed_early = False
@@ -141,22 +169,60 @@ class FrameRecorder(Tracker):
 
     # --- the Tracker protocol ------------------------------------------------------------
     def initialize(self, sim) -> None:
-        self.rnd = raster.get_renderer(self.sc.render.width, self.sc.render.height, self.nvx, self.nvy)
         self.n_robots = sim.shape.n_robots
         self.n_sensors = sim.shape.n_sensors
         self._n_total = sim.n_total
-        # every trail step is two segments (line and halo); sensors, obstacles, robots are discs;
-        # an obstacle's influence is a ring
-        n_trail = sim.n_total // self.trail_every + 2
-        self.rnd.reserve(discs=sim.shape.n_sensors + len(self.sc.obstacles) + self.n_robots + 16,
-                         rings=len(self.sc.obstacles),
-                         segs=2 * self.n_robots * n_trail + 2 * len(self.sc.sources)
-                         + sum(len(o.waypoints) for o in self.sc.obstacles) + 16)
+        if self.flay is not None:
+            self.rnd = fieldview.get_renderer(self.flay)
+            # small obstacles and robots are discs, and sensors where they are few enough to be drawn
+            # (a field sized for a million is uploaded at every frame); outlines, influence and
+            # "inside" are rings; a source is four segments
+            drawn = sim.shape.n_sensors if sim.shape.n_sensors <= fieldview.MOST_SENSORS_DRAWN else 0
+            self.rnd.reserve(discs=drawn + len(self.sc.obstacles) + self.n_robots + 16,
+                             rings=2 * len(self.sc.obstacles) + self.n_robots + 16,
+                             segs=4 * len(self.sc.sources) + 64)
+        else:
+            self.rnd = raster.get_renderer(self.sc.render.width, self.sc.render.height, self.nvx, self.nvy)
+            # every trail step is two segments (line and halo); sensors, obstacles, robots are discs;
+            # an obstacle's influence is a ring
+            n_trail = sim.n_total // self.trail_every + 2
+            self.rnd.reserve(discs=sim.shape.n_sensors + len(self.sc.obstacles) + self.n_robots + 16,
+                             rings=len(self.sc.obstacles),
+                             segs=2 * self.n_robots * n_trail + 2 * len(self.sc.sources)
+                             + sum(len(o.waypoints) for o in self.sc.obstacles) + 16)
         self.trail = np.zeros((self.n_robots, 64, 2))
         self.trail_n = 0
         self._chunks = 0
         self._row = 0
+        t0 = time.perf_counter()
+        self._warm_up_capture(sim)
         self._capture(sim)
+        self._warm_up_draw()
+        self.t_warm_up = time.perf_counter() - t0
+
+    def _warm_up_capture(self, sim) -> None:
+        """Compile the capture's kernels before the first step, as the
+        simulation compiles its own (Simulation._warm_up): timed apart from
+        the frames' shares, as compiling is apart from stepping."""
+        if self.flay is not None:
+            self.rnd.resample(sim.st.rho, 0, sim.parity, self.flay)
+        else:
+            self.rnd.resample(sim.st.rho, 0, sim.parity)
+            self.rnd.view_max_abs()
+        fields.to_numpy(self.rnd.view)
+
+    def _warm_up_draw(self) -> None:
+        """Draw the first frame once, unseen, with a stand-in colour range: it
+        compiles the frame's kernels and lays out the text. The frame is drawn
+        again, with the run's range, once that is known."""
+        frame, _, view = self.waiting[0]
+        norm = cm.Norm(vmax=1.0, linthresh=0.1)
+        scene = raster.Scene.from_scenario(self.sc, norm)
+        fields.from_numpy(self.rnd.view, view)
+        if self.flay is not None:
+            self.rnd.draw_image(scene, fieldview.FieldScene(norm, False, 0.0, self.flay.window), frame)
+        else:
+            self.rnd.draw_image(scene, frame)
 
     def handle(self, sim) -> None:
         # handle runs at every tracker's stops; frames are at multiples of the stride and at T
@@ -190,6 +256,7 @@ class FrameRecorder(Tracker):
         total = self.t_capture + self.t_draw + self.t_encode
         what = {
             "path": str(self.path),
+            "view": self.view_kind,
             "frames": self.n_frames,
             "bytes": self.bytes,
             "vmax": self.norm.vmax if self.norm else None,
@@ -203,13 +270,14 @@ class FrameRecorder(Tracker):
             "draw_time_s": self.t_draw,
             "encode_time_s": self.t_encode,
             "first_draw_s": self.first_draw_s,
+            "warm_up_s": self.t_warm_up,
         }
         return what, timing
 
     # --- checkpoints (taichi_mas/checkpoint.py) ------------------------------------------------
     _STATE = ("pending", "pending_bytes", "encoded", "max_abs", "numbers", "waiting", "row_stats", "_rows_seen",
               "n_frames", "fixed_early", "_done", "_palette", "norm", "trail", "trail_n", "_chunks", "_row",
-              "first_draw_s", "t_capture", "t_draw", "t_encode")  # the timings too: a resumed run's shares
+              "first_draw_s", "t_capture", "t_draw", "t_encode", "fscene", "release_max")  # the timings too: a resumed run's shares
 
     def checkpoint_state(self) -> dict:
         """The frames so far and what the later ones need; an mp4 stream
@@ -236,13 +304,16 @@ class FrameRecorder(Tracker):
         t0 = time.perf_counter()
         self._take_rows(sim)
         st = sim.st
-        self.rnd.resample(st.rho, 0, sim.parity)
+        if self.flay is not None:
+            self.rnd.resample(st.rho, 0, sim.parity, self.flay)
+        else:
+            self.rnd.resample(st.rho, 0, sim.parity)
         t = sim.t
         frame = raster.Frame(t=t, pos=fields.to_numpy(st.pos)[0, :self.n_robots].copy(),
                              obstacles=obstacle_positions(self.sc, t), sources=source_positions(self.sc, t),
                              step=sim.n, sensors=mobile.positions(st) if st.moving_sensors else None)
         view = fields.to_numpy(self.rnd.view)
-        if self.norm is None:
+        if self.norm is None and self.flay is None:
             self.max_abs = max(self.max_abs, self.rnd.view_max_abs())
         self.waiting.append((frame, self.trail_n, view))
         self.t_capture += time.perf_counter() - t0
@@ -253,8 +324,12 @@ class FrameRecorder(Tracker):
         until the colour range is fixed, else drawn at once."""
         while self.waiting and self.waiting[0][0].step < self._rows_seen:
             frame, n_trail, view = self.waiting.pop(0)
+            stats = self.row_stats.pop(frame.step)
             if self.n_sensors:
-                frame.sensor_sum, frame.safe_fraction = (float(x) for x in self.row_stats.pop(frame.step))
+                frame.sensor_sum, frame.safe_fraction = float(stats[0]), float(stats[1])
+            frame.mass, frame.release, frame.inside = float(stats[2]), stats[3], stats[4]
+            if len(stats[3]):
+                self.release_max = max(self.release_max, float(np.nanmax(stats[3], initial=0.0)))
             self.numbers.append((frame.t, frame.sensor_sum, frame.safe_fraction))
             if self.norm is None:
                 self.pending.append((frame, n_trail, view))
@@ -271,11 +346,16 @@ class FrameRecorder(Tracker):
         cols = np.array([[engine.N_BASE + engine.N_PER_ROBOT * r + engine.R_X,
                           engine.N_BASE + engine.N_PER_ROBOT * r + engine.R_Y] for r in range(self.n_robots)],
                         dtype=int).reshape(-1, 2)
+        col_u = engine.N_BASE + engine.N_PER_ROBOT * np.arange(self.n_robots) + engine.R_U
+        col_d = engine.N_BASE + engine.N_PER_ROBOT * np.arange(self.n_robots) + engine.R_DOBS
         for rows in sim.rows[self._chunks:]:
             rows = rows[0]
             k = np.arange(self._row, self._row + len(rows))
             for n in k[(k % self.interval == 0) | (k == self._n_total)]:  # the frames' steps
-                self.row_stats[int(n)] = (rows[n - self._row, engine.C_SUM], rows[n - self._row, engine.C_SAFE])
+                row = rows[n - self._row]
+                # a NaN distance (no obstacle) compares False: not inside
+                self.row_stats[int(n)] = (row[engine.C_SUM], row[engine.C_SAFE], row[engine.C_MASS],
+                                          row[col_u].copy(), row[col_d] < 0)
             self._rows_seen = self._row + len(rows)
             keep = rows[k % self.trail_every == 0]
             self._row += len(rows)
@@ -295,7 +375,11 @@ class FrameRecorder(Tracker):
     def _fix_range(self, after_run: bool = True) -> None:
         """The colour range from the frames kept so far; then draw them all
         (after_run: the run is over, so the drawing is reported as its own phase)."""
-        self.norm = cm.choose_norm(self.sc, self.max_abs)
+        if self.flay is not None:
+            self.fscene = fieldview.field_scene(self.sc, [v for _, _, v in self.pending], self.release_max)
+            self.norm = self.fscene.norm
+        else:
+            self.norm = cm.choose_norm(self.sc, self.max_abs)
         self.scene = raster.Scene.from_scenario(self.sc, self.norm)
         if self.fixed_early and not self.quiet:
             print(f"render: colour range fixed at +-{self.norm.vmax:g} from the first {len(self.pending)} frames "
@@ -310,7 +394,9 @@ class FrameRecorder(Tracker):
             for k in picks:
                 drawn[k] = self._draw(*pending[k])
             n_colours = self.sc.render.palette_colors
-            self._palette = build_palette(list(drawn.values()), n_colours, reserved_colours(self.n_robots, n_colours))
+            reserved = (reserved_field_colours(n_colours, self.fscene.signed) if self.fscene is not None
+                        else reserved_colours(self.n_robots, n_colours))
+            self._palette = build_palette(list(drawn.values()), n_colours, reserved)
             self._palette_im = palette_image(self._palette)
         else:
             import imageio.v2 as iio2
@@ -332,11 +418,14 @@ class FrameRecorder(Tracker):
         t0 = time.perf_counter()
         if view is not None:
             fields.from_numpy(self.rnd.view, view)
-        frame.trails = [self.trail[r, :n_trail] for r in range(self.n_robots)]
-        im = self.rnd.draw_image(self.scene, frame)
+        if self.fscene is not None:
+            im = self.rnd.draw_image(self.scene, self.fscene, frame)
+        else:
+            frame.trails = [self.trail[r, :n_trail] for r in range(self.n_robots)]
+            im = self.rnd.draw_image(self.scene, frame)
         dt = time.perf_counter() - t0
         if self.n_frames == 0 and not self.first_draw_s:
-            self.first_draw_s = dt  # includes compiling the kernels
+            self.first_draw_s = dt  # the kernels were compiled by _warm_up_draw
         self.t_draw += dt
         return im
 

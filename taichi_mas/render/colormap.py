@@ -69,6 +69,15 @@ def diverging(n: int = N_LUT, low=BLUE, neutral=NEUTRAL, high=RED) -> np.ndarray
     return lab_to_srgb(lab)
 
 
+def sequential(n: int = N_LUT, low=NEUTRAL, high=RED) -> np.ndarray:
+    """(n, 3) float RGB 0..255 from low to high, linear in CIELAB: the
+    diverging table's upper half at full resolution, for a field that never
+    goes negative (the field view)."""
+    s = np.linspace(0.0, 1.0, n)[:, None]
+    lo, hi = srgb_to_lab(low), srgb_to_lab(high)
+    return lab_to_srgb(lo + s * (hi - lo))
+
+
 def lookup(table: np.ndarray, s) -> np.ndarray:
     """The NumPy twin of the kernels' table lookup: s in [-1, 1] -> nearest entry."""
     n = len(table)
@@ -142,6 +151,28 @@ def choose_norm(sc, max_abs: float) -> Norm:
     return Norm(vmax=float(vmax), linthresh=float(lin))
 
 
+SIGNED_FRACTION = 1e-3  # the field view turns diverging where a pixel is below -this x vmax (an overdose shows)
+
+
+def percentile_norm(sc, views) -> Norm:
+    """The field view's fixed colour range, from the aggregated pixels of every frame.
+
+    vmax = render.vmax when it is > 0; otherwise the render.percentile-th
+    percentile of |rho| over the pixels above the safe level (sensors.safe_max)
+    of all frames, rounded up by nice_ceil: a few needle peaks at point
+    sources cover few pixels, so they saturate instead of setting the range.
+    With no pixel above the safe level, the largest |rho|, as choose_norm.
+    The same log-linear norm as the paper's view (linthresh = safe_max).
+    """
+    a = np.abs(np.concatenate([np.asarray(v, dtype=np.float64).ravel() for v in views])) if len(views) else np.zeros(1)
+    a = a[np.isfinite(a)]
+    top = float(a.max()) if a.size else 0.0
+    lin = sc.sensors.safe_max if sc.sensors.safe_max > 0 else 0.0
+    above = a[a > lin] if lin > 0 else a[a > 0]
+    v = float(np.percentile(above, sc.render.percentile)) if above.size else top
+    return choose_norm(sc, v)
+
+
 # Overlay colours (0..255). Robots get colours that stay visible over blue,
 # white and red alike (no blue, no red), in the order robot 1, 2, ...
 ROBOT_COLOURS = np.array([
@@ -168,11 +199,28 @@ INK = {
     "dirichlet": (0, 130, 70),
     "robin": (200, 0, 170),
 }
+# the field view's own inks (apart from INK, whose colours every paper GIF's palette reserves)
+FIELD_INK = {
+    "inside": (255, 190, 0),  # a ring around a robot inside an obstacle
+    "moving_sensor": (0, 150, 170),  # sensors that move or are steered; static ones are INK["sensor"]
+    "robot_edge": (30, 30, 30),
+}
+# the field view's robots, coloured by release rate: grey for none, then pale to dark green
+# up to the run's largest (hues the field's tables have not)
+RELEASE_NONE = (150, 150, 150)
+RELEASE_LOW = (170, 225, 160)
+RELEASE_HIGH = (0, 120, 45)
+N_RELEASE = 9  # colours of the release ramp (the palette the GIF keeps for them)
+
+
+def release_ramp(n: int = N_RELEASE) -> np.ndarray:
+    """(n, 3) RGB 0..255: RELEASE_NONE, then n - 1 steps from RELEASE_LOW to RELEASE_HIGH, linear in CIELAB."""
+    return np.vstack([np.asarray(RELEASE_NONE, dtype=np.float64), sequential(n - 1, RELEASE_LOW, RELEASE_HIGH)])
 
 
 def robot_colour(i: int) -> np.ndarray:
     return ROBOT_COLOURS[i % len(ROBOT_COLOURS)]
 
 
-__all__ = ["BLUE", "RED", "NEUTRAL", "N_LUT", "srgb_to_lab", "lab_to_srgb", "diverging", "lookup", "Norm",
-           "nice_ceil", "choose_norm", "ROBOT_COLOURS", "INK", "robot_colour"]
+__all__ = ["BLUE", "RED", "NEUTRAL", "N_LUT", "srgb_to_lab", "lab_to_srgb", "diverging", "sequential", "lookup",
+           "Norm", "nice_ceil", "choose_norm", "percentile_norm", "release_ramp", "ROBOT_COLOURS", "INK", "FIELD_INK", "robot_colour"]

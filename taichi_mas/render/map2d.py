@@ -20,6 +20,41 @@ def normalise_view(view: ti.template(), view_s: ti.template(), nvx: ti.i32, nvy:
             view_s[a, b] = ti.cast(fp.norm(ti.cast(view[a, b], ti.f64)), ti.f32)
 
 
+@ti.func
+def cell_edge_distance(rpos: ti.template(), n_robots, wx, wy):
+    """(bounded, distance) from world (wx, wy) to the edge of its Voronoi cell.
+
+    With i the nearest robot (ties to the lower index), the distance is the
+    min over k != i of (|q-p_k|^2 - |q-p_i|^2) / (2 |p_k - p_i|), the distance
+    to the bisector of i and k; bounded is False where every other robot sits
+    on robot i (the cell has no edge).
+    """
+    best = 0
+    bd = (wx - rpos[0, 0]) ** 2 + (wy - rpos[0, 1]) ** 2
+    for r in range(1, n_robots):
+        d2 = (wx - rpos[r, 0]) ** 2 + (wy - rpos[r, 1]) ** 2
+        if d2 < bd:
+            bd = d2
+            best = r
+    bx, by = rpos[best, 0], rpos[best, 1]
+    bounded = False
+    dmin = ti.f64(0.0)
+    for r in range(n_robots):
+        if r != best:
+            ex = rpos[r, 0] - bx
+            ey = rpos[r, 1] - by
+            sep2 = ex * ex + ey * ey
+            if sep2 > 1e-24:
+                d2 = (wx - rpos[r, 0]) ** 2 + (wy - rpos[r, 1]) ** 2
+                d = (d2 - bd) / (2.0 * ti.sqrt(sep2))
+                if bounded:
+                    dmin = ti.min(dmin, d)
+                else:
+                    dmin = d
+                bounded = True
+    return bounded, dmin
+
+
 @ti.kernel
 def shade_map(view_s: ti.template(), nvx: ti.i32, nvy: ti.i32, rpos: ti.template(), n_robots: ti.i32,
               lut: ti.template(), vor_ink: ti.types.vector(3, ti.f32), frame_ink: ti.types.vector(3, ti.f32),
@@ -28,9 +63,7 @@ def shade_map(view_s: ti.template(), nvx: ti.i32, nvy: ti.i32, rpos: ti.template
 
     World (x, y) of pixel (px, py): x = (px + 1/2 - map_x0)/map_scale, y = Ly - (py + 1/2 - map_y0)/map_scale;
     colour = table(bilinear of the normalised node values view_s).
-    Voronoi: with i the nearest robot (ties to the lower index), the distance to
-    the boundary of cell i is min over k != i of (|q-p_k|^2 - |q-p_i|^2) / (2 |p_k - p_i|),
-    the distance to the bisector of i and k.
+    Voronoi boundaries: lines at the distance of cell_edge_distance.
     """
     fp = frame[None]
     for py in range(y0, y1):
@@ -64,29 +97,7 @@ def shade_map(view_s: ti.template(), nvx: ti.i32, nvy: ti.i32, rpos: ti.template
                       + tx_ * ((1 - ty_) * view_s[i0 + 1, j0] + ty_ * view_s[i0 + 1, j0 + 1]))
                 c = lut_colour(lut, sv)
                 if n_robots >= 2:
-                    best = 0
-                    bd = (wx - rpos[0, 0]) ** 2 + (wy - rpos[0, 1]) ** 2
-                    for r in range(1, n_robots):
-                        d2 = (wx - rpos[r, 0]) ** 2 + (wy - rpos[r, 1]) ** 2
-                        if d2 < bd:
-                            bd = d2
-                            best = r
-                    bx, by = rpos[best, 0], rpos[best, 1]
-                    bounded = False  # a robot elsewhere than the nearest one, so cell best has a boundary
-                    dmin = ti.f64(0.0)
-                    for r in range(n_robots):
-                        if r != best:
-                            ex = rpos[r, 0] - bx
-                            ey = rpos[r, 1] - by
-                            sep2 = ex * ex + ey * ey
-                            if sep2 > 1e-24:
-                                d2 = (wx - rpos[r, 0]) ** 2 + (wy - rpos[r, 1]) ** 2
-                                d = (d2 - bd) / (2.0 * ti.sqrt(sep2))
-                                if bounded:
-                                    dmin = ti.min(dmin, d)
-                                else:
-                                    dmin = d
-                                bounded = True
+                    bounded, dmin = cell_edge_distance(rpos, n_robots, wx, wy)
                     if bounded:
                         a = 0.85 * line_alpha(dmin * ms, vor_hw)
                         c = blend(c, vor_ink, ti.cast(a, ti.f32))

@@ -40,16 +40,17 @@ from dataclasses import dataclass, field
 
 import numpy as np
 import taichi as ti
-from PIL import Image
 
 from . import colormap as cm
 from . import text as tx
 from ..boundary import segment_lines
-from ..fields import copy_in, copy_out, fill, from_numpy
+from ..fields import fill, from_numpy
 from ..layouts import sensor_positions
+from ..mobile import group_of
 from ..runtime import cache, llvm_backend
 from .layout import Layout, grid_step, robot_radius_px, z_ticks
-from .map2d import composite, ink_discs, ink_rings, ink_segments, normalise_view, shade_map
+from .canvas import Canvas, write_params
+from .map2d import normalise_view, shade_map
 from .shading import (AMBIENT, DIFFUSE, L_EDGE, L_HALO, L_OBSTACLE, L_PATH, L_RING, L_ROBOT, L_SENSOR, L_SOURCE,
                       L_TRAIL, MESH_MAX, N_Z_LEVELS, ZMAX_SHIFT, FrameParams)
 from .view3d import (DEPTH, KEY64, NONE32, TRIANGLE, draw_backdrop, max_abs, mesh_nodes, mesh_normals, raster_mesh,
@@ -70,11 +71,13 @@ class Scene:
     obstacle_paths: list = field(default_factory=list)  # (k, 2) waypoints per obstacle
     title: str = ""
     boundary_lines: list = field(default_factory=list)  # (x0, y0, x1, y1, type) per boundary segment
+    sensor_moves: np.ndarray | None = None  # (n_sensors,) bool: moving or steered (the field view draws them apart)
 
     @classmethod
     def from_scenario(cls, sc, norm: cm.Norm, sensors=None):
         return cls(Lx=sc.grid.Lx, Ly=sc.grid.Ly, norm=norm,
                    sensors=sensor_positions(sc) if sensors is None else np.asarray(sensors).reshape(-1, 2),
+                   sensor_moves=group_of(sc) >= 0,
                    obstacle_radius=np.array([o.radius for o in sc.obstacles], dtype=np.float64),
                    influence=sc.avoidance.rho_0,
                    obstacle_paths=[np.asarray(o.waypoints, dtype=np.float64).reshape(-1, 2) for o in sc.obstacles],
@@ -94,43 +97,33 @@ class Frame:
     safe_fraction: float | None = None
     step: int = 0  # control step n of t = n dt
     sensors: np.ndarray | None = None  # (n_sensors, 2) where moving sensors are now; None: the scene's
+    mass: float | None = None  # the field view's strip: the series row's mass
+    release: np.ndarray | None = None  # (n_robots,) release rates u_i of that row [mass/s]
+    inside: np.ndarray | None = None  # (n_robots,) bool: robot inside an obstacle (distance < 0)
 
 
-class Renderer:
-    """The fields of one frame size and one view size; draws Frames of a Scene."""
-
-    # columns of the item fields: robot positions, and the rows of ink_discs, ink_rings, ink_segments
-    COLUMNS = {"rpos": 2, "discs": 7, "rings": 7, "segs": 8}
+class Renderer(Canvas):
+    """The paper's view (render.view = "paper"): the fields of one frame size
+    and one view size; draws Frames of a Scene."""
 
     def __init__(self, width: int, height: int, nvx: int, nvy: int, key64: bool | None = None):
         if nvx < 2 or nvy < 2:
             raise ValueError(f"the field view needs at least 2 x 2 nodes, got {nvx} x {nvy} "
                              "(render.max_view must be >= 2)")
-        self.W, self.H, self.nvx, self.nvy = width, height, nvx, nvy
+        super().__init__(width, height)
+        self.nvx, self.nvy = nvx, nvy
         self.mx, self.my = min(nvx, MESH_MAX), min(nvy, MESH_MAX)
         self.view = ti.field(ti.f32, shape=(nvx, nvy))
         self.view_s = ti.field(ti.f32, shape=(nvx, nvy))
-        self.img = ti.field(ti.u32, shape=(height, width))
-        self.labels = ti.field(ti.u32, shape=(height, width))
         self.backdrop = ti.field(ti.u32, shape=(height, width))
-        self.ink = ti.field(ti.i32, shape=(height, width))
         # the depth buffer: 64-bit keys where the backend has 64-bit atomics,
         # else a depth and a triangle buffer of 32 bits (view3d.raster_mesh)
         self.key64 = llvm_backend() if key64 is None else key64  # key64=False: the SPIR-V path, on any backend
         self.zkey = ti.field(ti.i64 if self.key64 else ti.i32, shape=(height, width))
         self.ztri = ti.field(ti.i32, shape=(1, 1) if self.key64 else (height, width))
         # the kernels that read these buffers reset them, so they are filled once
-        fill(self.ink, 0)
         fill(self.zkey, (1 << ZMAX_SHIFT) if self.key64 else NONE32)
         fill(self.ztri, NONE32)
-        self._labels_key = None
-        # in a tree of its own: its 8-byte members never follow 4-byte elements (fields.py);
-        # written by _set_params when its inputs change
-        fb = ti.FieldsBuilder()
-        self.params = FrameParams.field()
-        fb.place(*self.params.field_dict.values())
-        self._params_tree = fb.finalize()
-        self._params_key = None
         self.mesh_h = ti.field(ti.f32, shape=(self.mx, self.my))
         self.mesh_s = ti.field(ti.f32, shape=(self.mx, self.my, 3))
         self.mesh_n = ti.field(ti.f32, shape=(self.mx, self.my, 3))
@@ -138,11 +131,6 @@ class Renderer:
         self.lut.from_numpy((cm.diverging(cm.N_LUT) / 255.0).astype(np.float32))
         self.max_out = ti.field(ti.f64, shape=(1,))
         self.row_max = ti.field(ti.f64, shape=(nvx,))
-        self._pal_index: dict = {}
-        self.pal = ti.field(ti.f32, shape=(64, 3))
-        self._pal_np = np.zeros((64, 3), dtype=np.float32)
-        self.discs = self.rings = self.segs = self.rpos = None
-        self._caps = {name: 0 for name in self.COLUMNS}
         self._src = {}
 
     # --- inputs ---------------------------------------------------------------------
@@ -169,44 +157,6 @@ class Renderer:
         return float(self.max_out.to_numpy()[0])
 
     # --- drawing ----------------------------------------------------------------------
-    def _colour(self, rgb) -> int:
-        key = tuple(float(v) for v in rgb)
-        k = self._pal_index.get(key)
-        if k is None:
-            k = len(self._pal_index)
-            if k >= self._pal_np.shape[0]:
-                grown = np.zeros((2 * k, 3), dtype=np.float32)
-                grown[:k] = self._pal_np
-                self._pal_np = grown
-                self.pal = ti.field(ti.f32, shape=grown.shape)
-            self._pal_index[key] = k
-            self._pal_np[k] = np.asarray(rgb, dtype=np.float32) / 255.0
-            self._pal_dirty = True
-        return k
-
-    def reserve(self, discs: int = 0, rings: int = 0, segs: int = 0) -> None:
-        """Room for this many overlay items, so that a run's growing trails never reallocate
-        (a new field means compiling the kernel that draws it again)."""
-        for name, n in (("discs", discs), ("rings", rings), ("segs", segs)):
-            if n > self._caps[name]:
-                self._alloc(name, n)
-
-    def _alloc(self, name: str, n: int) -> None:
-        cap = max(16, 1 << max(0, n - 1).bit_length())
-        setattr(self, name, ti.field(ti.f32, shape=(cap, self.COLUMNS[name])))
-        self._caps[name] = cap
-
-    def _items(self, name: str, rows: np.ndarray):
-        """Upload overlay items into a field of at least len(rows) rows (capacity grows by doubling)."""
-        n = len(rows)
-        if n > self._caps[name] or getattr(self, name) is None:
-            self._alloc(name, n)
-        if n:
-            buf = np.zeros((self._caps[name], self.COLUMNS[name]), dtype=np.float32)
-            buf[:n] = rows
-            getattr(self, name).from_numpy(buf)
-        return getattr(self, name), n
-
     def _set_params(self, lay: Layout, norm: cm.Norm) -> None:
         """self.params, what every kernel of a frame reads, for this layout and colour range."""
         key = (lay, norm, self.mesh_lines, self.ambient, self.diffuse)
@@ -243,7 +193,7 @@ class Renderer:
         lay = Layout(self.W, self.H, scene.Lx, scene.Ly)
         self._set_params(lay, scene.norm)
         self._set_labels(lay, scene, text)
-        W, H = self.W, self.H
+        H = self.H
         x0, x1, _, _ = lay.left
         normalise_view(self.view, self.view_s, self.nvx, self.nvy, self.params)
         mesh_nodes(self.view_s, self.nvx, self.nvy, self.mesh_h, self.mesh_s, self.mx, self.my, self.params)
@@ -258,27 +208,8 @@ class Renderer:
         shade_map(self.view_s, self.nvx, self.nvy, rpos, n_r, self.lut,
                   [v / 255.0 for v in cm.INK["voronoi"]], [v / 255.0 for v in cm.INK["frame"]],
                   self.params, self.img, rx0, rx1, 0, H)
-        discs, rings, segs = self._overlays(lay, scene, frame, pos)
-        if self._pal_dirty:
-            if self.pal.shape[0] != self._pal_np.shape[0]:
-                self.pal = ti.field(ti.f32, shape=self._pal_np.shape)
-            self.pal.from_numpy(self._pal_np)
-            self._pal_dirty = False
-        df, nd = self._items("discs", discs)
-        rf, nr = self._items("rings", rings)
-        sf, ns = self._items("segs", segs)
-        _, _, ry0, ry1 = lay.right
-        if ns:
-            ink_segments(sf, ns, self.ink, self.params, rx0, rx1, ry0, ry1)
-        if nd:
-            ink_discs(df, nd, self.ink, self.params, rx0, rx1, ry0, ry1)
-        if nr:
-            ink_rings(rf, nr, self.ink, self.params, rx0, rx1, ry0, ry1)
-        composite(self.img, self.ink, self.pal, self.labels, W, H)
-        img = np.empty((H, W), dtype=np.uint32)
-        copy_out(self.img, img)
-        rgba = img.view(np.uint8).reshape(H, W, 4)
-        im = Image.fromarray(rgba, "RGBA").convert("RGB")
+        self._ink(*self._overlays(lay, scene, frame, pos), lay.right)
+        im = self._finish()
         if text:
             tx.annotate(im, lay, frame)
         return im
@@ -293,10 +224,8 @@ class Renderer:
             rgba = tx.label_layer(lay, scene, z_ticks(scene.norm), grid_step(max(scene.Lx, scene.Ly)))
         else:
             rgba = np.zeros((self.H, self.W, 4), dtype=np.uint8)
-        copy_in(self.labels, np.ascontiguousarray(rgba).view(np.uint32).reshape(self.H, self.W))
+        self._set_label_layer(rgba)
         self._labels_key = key
-
-    _pal_dirty = True
 
     def _overlays(self, lay: Layout, scene: Scene, frame: Frame, pos: np.ndarray):
         """Rows of ink_discs, ink_rings and ink_segments for one frame (world coordinates, pixel sizes)."""
@@ -344,12 +273,6 @@ class Renderer:
             discs.append(np.array([[p[0], p[1], robot_radius_px(lay, len(pos)), 1.4 * ui, c, dark, L_ROBOT]]))
         return tuple(np.vstack(rows) if rows else np.zeros((0, self.COLUMNS[name]))
                      for name, rows in (("discs", discs), ("rings", rings), ("segs", segs)))
-
-
-@ti.kernel
-def write_params(frame: ti.template(), fp: FrameParams):
-    """frame[None] = fp in one launch (a struct written from Python goes member by member)."""
-    frame[None] = fp
 
 
 def get_renderer(width: int, height: int, nvx: int, nvy: int) -> Renderer:

@@ -16,7 +16,7 @@ import numpy as np
 from PIL import Image, ImageDraw, ImageFont
 
 from .colormap import INK, robot_colour
-from .layout import robot_radius_px
+from .layout import grid_step, robot_radius_px
 
 TEXT = (30, 30, 30)
 MUTED = (90, 90, 90)
@@ -98,6 +98,80 @@ def label_layer(lay, scene, ticks, grid: float) -> np.ndarray:
     return np.asarray(im)
 
 
+def field_annotate(im: Image.Image, lay, frame) -> None:
+    """The field view's strip: time, mass, the safe share and how many robots release."""
+    d = ImageDraw.Draw(im)
+    ui = lay.ui
+    parts = [f"t = {frame.t:.3f} s"]
+    if frame.mass is not None:
+        parts.append(f"mass = {frame.mass:.4g}")
+    if frame.safe_fraction is not None:
+        parts.append(f"safe sensors = {100 * frame.safe_fraction:.1f} %")
+    n = len(np.asarray(frame.pos).reshape(-1, 2))
+    if n and frame.release is not None:
+        k = int(np.count_nonzero(np.nan_to_num(np.asarray(frame.release)[:n]) > 0))
+        parts.append(f"releasing: {k} of {n} robots")
+    if frame.inside is not None and np.any(frame.inside):
+        parts.append(f"inside an obstacle: {int(np.count_nonzero(frame.inside))}")
+    f = font(12 * ui)
+    text = "    ".join(parts)
+    # after the title (the label layer's), and never past the right edge
+    title_end = 6 * ui + d.textlength(lay.title, font=font(10.5 * ui)) + 24 * ui
+    x = max(title_end, lay.width - 8 * ui - d.textlength(text, font=f))
+    d.text((x, lay.header / 2), text, fill=TEXT, font=f, anchor="lm")
+
+
+def field_label_layer(lay, scene, fs, n_robots: int) -> np.ndarray:
+    """(H, W, 4) RGBA: the field view's text that every frame shares (title, ticks, bars, key)."""
+    im = Image.new("RGBA", (lay.width, lay.height), (0, 0, 0, 0))
+    d = ImageDraw.Draw(im)
+    ui = lay.ui
+    small = font(10.5 * ui)
+    hh = lay.header
+    if scene.title:
+        d.text((6 * ui, hh / 2), scene.title, fill=MUTED + (255,), font=small, anchor="lm")
+    d.line([(0, hh - 1), (lay.width, hh - 1)], fill=(200, 200, 200, 255), width=1)
+    mx, my, mw, mh, s = lay.map_box
+    x0, x1, y0, y1 = lay.window
+    step = grid_step(max(x1 - x0, y1 - y0))
+    for v in _ticks_in(x0, x1, step):
+        px = mx + (v - x0) * s
+        d.line([(px, my + mh + 2), (px, my + mh + 2 + 3 * ui)], fill=MUTED + (255,), width=1)
+        d.text((px, my + mh + 5 * ui), f"{v:g}", fill=MUTED + (255,), font=small, anchor="mt")
+    for v in _ticks_in(y0, y1, step):
+        py = my + (y1 - v) * s
+        d.line([(mx - 2 - 3 * ui, py), (mx - 2, py)], fill=MUTED + (255,), width=1)
+        d.text((mx - 6 * ui, py), f"{v:g}", fill=MUTED + (255,), font=small, anchor="rm")
+    d.text((mx + mw / 2, my + mh + 19 * ui), "x", fill=TEXT + (255,), font=small, anchor="mt")
+    d.text((mx - 36 * ui, my + mh / 2), "y", fill=TEXT + (255,), font=small, anchor="rm")
+    cx0, cx1, cy0, cy1 = lay.colourbar
+    norm = fs.norm
+    ticks = [v for v in ([-norm.vmax, -norm.linthresh] if fs.signed else []) + [0.0, norm.linthresh, norm.vmax]
+             if 0 < norm.linthresh < norm.vmax or v in (0.0, norm.vmax, -norm.vmax)]
+    for v in sorted(set(ticks)):
+        sv = float(norm(v))
+        up = (sv + 1) / 2 if fs.signed else max(sv, 0.0)
+        y = cy1 - up * (cy1 - cy0)
+        d.line([(cx1 + 1, y), (cx1 + 4 * ui, y)], fill=MUTED + (255,), width=1)
+        d.text((cx1 + 6 * ui, y), fmt(v), fill=MUTED + (255,), font=small, anchor="lm")
+    d.text((cx0, cy0 - 7 * ui), "\u03c1, concentration", fill=TEXT + (255,), font=small, anchor="lb")
+    if n_robots:
+        rx0, rx1, ry0, ry1 = lay.release_bar
+        top = fs.release_max
+        for v in ((0.0, 0.5 * top, top) if top > 0 else (0.0,)):
+            y = ry1 - (v / top if top > 0 else 0.0) * (ry1 - ry0)
+            d.line([(rx1 + 1, y), (rx1 + 4 * ui, y)], fill=MUTED + (255,), width=1)
+            d.text((rx1 + 6 * ui, y), fmt(v), fill=MUTED + (255,), font=small, anchor="lm")
+        d.text((rx0, ry0 - 7 * ui), "release, mass/s", fill=TEXT + (255,), font=small, anchor="lb")
+    _segment_key(d, scene, mx + mw, my - 3 * ui, small, ui)
+    return np.asarray(im)
+
+
+def _ticks_in(a: float, b: float, step: float) -> list[float]:
+    k0, k1 = math.ceil(a / step - 1e-9), math.floor(b / step + 1e-9)
+    return [round(k * step, 10) for k in range(k0, k1 + 1)]
+
+
 def _segment_key(d: ImageDraw.ImageDraw, scene, x, y, f, ui) -> None:
     """Above the top view's right end, the key of the coloured edges: one
     entry per boundary segment type the run has (none without segments)."""
@@ -155,4 +229,4 @@ def _label_3d(d: ImageDraw.ImageDraw, lay, scene, ticks, grid, small, big) -> No
     d.text((top[0], top[1] - 8 * lay.ui), "\u03c1(x, y, t)", fill=TEXT + (255,), font=big, anchor="mb")
 
 
-__all__ = ["font", "fmt", "annotate", "label_layer"]
+__all__ = ["font", "fmt", "annotate", "label_layer", "field_annotate", "field_label_layer"]

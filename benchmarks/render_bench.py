@@ -74,6 +74,66 @@ def measure_render(sizes=((512, 256), (1024, 512)), passes: int = 5) -> list[dic
 
 
 FIELD_OUTPUTS = (512, 1024, 2048)  # frames of N x N pixels
+
+
+def plume_field(n: int):
+    """configs/large_4096.toml's four plumes on n x n nodes (Gaussians of 20
+    nodes) and a needle one node wide at each source, in a Taichi field
+    rho[b, parity, i, j] as a run holds it (f64)."""
+    import taichi as ti
+
+    from taichi_mas import config, fields, runtime
+    from taichi_mas.layouts import source_positions
+
+    try:
+        runtime.current()
+    except RuntimeError:
+        runtime.init("cpu", "f64")
+    base = config.load(config_path("large_4096.toml"), [f"grid.nx={n}", f"grid.ny={n}"])
+    x = np.linspace(0.0, base.grid.Lx, n)
+    y = np.linspace(0.0, base.grid.Ly, n)
+    rho = np.zeros((n, n))
+    h = x[1] - x[0]
+    for sx, sy in source_positions(base, 0.0):
+        gx, gy = np.exp(-((x - sx) / (20 * h)) ** 2), np.exp(-((y - sy) / (20 * h)) ** 2)
+        rho += 0.5 * gx[:, None] * gy[None, :]
+        rho[int(round(sx / h)), int(round(sy / h))] += 8.0
+    field = ti.field(ti.f64, shape=(1, 2, n, n))
+    fields.from_numpy(field, np.stack([rho, rho])[None])
+    return field
+
+
+def measure_aggregate(outputs=FIELD_OUTPUTS, n: int = 4096, passes: int = 5) -> list[dict]:
+    """ms of FieldRenderer.resample (the field view's capture kernels) on an
+    n x n f64 field, in two passes (the default) and in one, alternating,
+    each the median of ``passes`` after one that compiles."""
+    import taichi as ti
+
+    from taichi_mas.render import fieldview
+
+    field = plume_field(n)
+    out = []
+    for size in outputs:
+        lay = fieldview.FieldLayout(size, size, 1.0, 1.0, (0.0, 1.0, 0.0, 1.0))
+        rnd = fieldview.get_renderer(lay)
+        ms = {True: [], False: []}
+        try:
+            for two in (True, False):
+                rnd.two_pass = two
+                rnd.resample(field, 0, 0, lay)
+            for _ in range(passes):
+                for two in (True, False):
+                    rnd.two_pass = two
+                    ti.sync()
+                    t0 = time.perf_counter()
+                    rnd.resample(field, 0, 0, lay)
+                    ti.sync()
+                    ms[two].append(1e3 * (time.perf_counter() - t0))
+        finally:
+            rnd.two_pass = True
+        out.append({"frame_px": size, "map_px": lay.map_box[2], "grid": n, "two_pass_ms": statistics.median(ms[True]),
+                    "one_pass_ms": statistics.median(ms[False])})
+    return out
 FIELD_ROBOTS = (16, 1024, 16384)
 
 
@@ -91,26 +151,12 @@ def measure_field_view(outputs=FIELD_OUTPUTS, robots=FIELD_ROBOTS, n: int = 4096
     import taichi as ti
     from PIL import Image
 
-    from taichi_mas import config, fields, runtime
+    from taichi_mas import config, fields
     from taichi_mas.layouts import robot_positions, source_positions
     from taichi_mas.render import fieldview, raster
     from taichi_mas.render.animation import build_palette, palette_image, reserved_field_colours
 
-    try:
-        runtime.current()
-    except RuntimeError:
-        runtime.init("cpu", "f64")
-    base = config.load(config_path("large_4096.toml"), [f"grid.nx={n}", f"grid.ny={n}"])
-    x = np.linspace(0.0, base.grid.Lx, n)
-    y = np.linspace(0.0, base.grid.Ly, n)
-    rho = np.zeros((n, n))
-    h = x[1] - x[0]
-    for sx, sy in source_positions(base, 0.0):
-        gx, gy = np.exp(-((x - sx) / (20 * h)) ** 2), np.exp(-((y - sy) / (20 * h)) ** 2)
-        rho += 0.5 * gx[:, None] * gy[None, :]
-        rho[int(round(sx / h)), int(round(sy / h))] += 8.0
-    field = ti.field(ti.f64, shape=(1, 2, n, n))
-    fields.from_numpy(field, np.stack([rho, rho])[None])
+    field = plume_field(n)
     rng = np.random.default_rng(0)
     out = []
     for size in outputs:
@@ -158,12 +204,17 @@ if __name__ == "__main__":
     import argparse
 
     ap = argparse.ArgumentParser(description="ms per frame of the paper's view and of the field view")
-    ap.add_argument("--view", choices=("paper", "field", "both"), default="both")
+    ap.add_argument("--view", choices=("paper", "field", "aggregate", "both"), default="both",
+                    help="aggregate: the field view's capture in two passes against one")
     a = ap.parse_args()
     if a.view in ("paper", "both"):
         for row in measure_render():
             print(f"paper view {row['width']}x{row['height']}: draw {row['draw_ms']:.1f} ms/frame, GIF quantise "
                   f"{row['quantise_ms']:.1f} ms/frame (first draw incl. compile {row['first_draw_s']:.2f} s)")
+    if a.view == "aggregate":
+        print("the field view's capture of a 4096^2 f64 field: frame px, map px: two passes, one pass (ms)")
+        for r in measure_aggregate():
+            print(f"  {r['frame_px']:>5} {r['map_px']:>5}: {r['two_pass_ms']:6.1f} {r['one_pass_ms']:6.1f}")
     if a.view in ("field", "both"):
         print("field view of a 4096^2 f64 field: frame px, map px, robots: capture + draw + encode = total ms/frame")
         for r in measure_field_view():

@@ -23,6 +23,7 @@ import numpy as np
 from .boundary import segment_nodes, side_axis
 from .errors import ConfigError
 from .layouts import group_points, robot_positions, sensor_count
+from .render.layout import MIN_MAP_PX, FieldLayout
 
 
 INF = math.inf
@@ -932,6 +933,13 @@ def validate(sc: Scenario) -> None:
         if render_view(sc) != "field":
             raise ConfigError(f"{s}: render.window needs the field view: set render.view = 'field'",
                               key=("render.window", "render.view"))
+    if render_view(sc) == "field":
+        w = tuple(rd.window) if rd.window else (0.0, sc.grid.Lx, 0.0, sc.grid.Ly)
+        _, _, mw, mh, scale = FieldLayout(rd.width, rd.height, sc.grid.Lx, sc.grid.Ly, w).map_box
+        if scale <= 0 or min(mw, mh) < MIN_MAP_PX:
+            raise ConfigError(f"{s}: render.width x render.height = {rd.width} x {rd.height} leaves the field "
+                              f"view's map {max(mw, 0)} x {max(mh, 0)} pixels (at least {MIN_MAP_PX} a side); make "
+                              "the frame larger, e.g. 640 x 512", key=("render.width", "render.height"))
     if not 2 <= rd.palette_colors <= 256:
         raise ConfigError(f"{s}: render.palette_colors must be in 2..256", key=f"render.palette_colors")
     _choice(s, "run.engine", sc.run.engine, CHOICES["run.engine"])

@@ -39,19 +39,26 @@ def outputs(d: Path) -> dict:
             "snapshots": (d / "snapshots.npz").exists()}
 
 
-@pytest.fixture(scope="module")
-def uninterrupted(tmp_path_factory):
+# both views of the animation: each keeps its own state across the checkpoint (the field
+# view: its aggregated frames, colour tables and the largest release rate so far)
+VIEWS = {"paper": [], "field": ["--set", "render.view=field"]}
+
+
+@pytest.fixture(scope="module", params=sorted(VIEWS))
+def uninterrupted(request, tmp_path_factory):
     d = tmp_path_factory.mktemp("whole") / "o"
-    r = cli(["run", PAPER, *SLOW, "--quiet", "--out", str(d)])
+    r = cli(["run", PAPER, *SLOW, *VIEWS[request.param], "--quiet", "--out", str(d)])
     assert r.returncode == 0, r.stderr
     assert not (d / "checkpoint.pkl").exists()  # gone once the run has finished
-    return outputs(d)
+    return request.param, outputs(d)
 
 
 def test_an_interrupted_run_resumes_bit_for_bit(tmp_path, uninterrupted):
+    view, uninterrupted = uninterrupted
     d = tmp_path / "o"
     env = {**os.environ, "MPLBACKEND": "Agg"}
-    p = subprocess.Popen([sys.executable, "-m", "taichi_mas.cli", "run", PAPER, *SLOW, "--quiet", "--out", str(d)],
+    p = subprocess.Popen([sys.executable, "-m", "taichi_mas.cli", "run", PAPER, *SLOW, *VIEWS[view], "--quiet",
+                          "--out", str(d)],
                          stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=env)
     ck = d / "checkpoint.pkl"
     t0 = time.monotonic()

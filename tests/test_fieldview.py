@@ -24,22 +24,28 @@ def u8(rgb):
     return np.floor(np.asarray(rgb, dtype=np.float64) / 255.0 * 255.0 + 0.5).astype(np.int64)
 
 
-def aggregated(rho: np.ndarray, mw: int, mh: int, window=None) -> np.ndarray:
-    """fv.aggregate of a plain field onto an mw x mh map of the unit square (or of window)."""
+def aggregated(rho: np.ndarray, mw: int, mh: int, two_pass: bool = False) -> np.ndarray:
+    """The unit square's field aggregated onto an mw x mh map: fv.aggregate, or its two passes."""
     nx, ny = rho.shape
     src = ti.field(ti.f32, shape=(1, 1, nx, ny))
     src.from_numpy(rho[None, None].astype(np.float32))
     agg = ti.field(ti.f32, shape=(mw, mh))
-    x0, x1, y0, y1 = window or (0.0, 1.0, 0.0, 1.0)
-    hx, hy = 1.0 / (nx - 1), 1.0 / (ny - 1)
-    fv.aggregate(src, 0, 0, nx, ny, agg, mw, mh, x0 / hx, y1 / hy, (x1 - x0) / mw / hx, (y1 - y0) / mh / hy)
+    fx1, fy1 = nx - 1.0, ny - 1.0
+    kx, ky = fx1 / mw, fy1 / mh
+    if two_pass:
+        part = ti.field(ti.f64, shape=(nx, mh))
+        fv.aggregate_rows(src, 0, 0, ny, part, 0, nx, mh, 0.0, fy1, ky)
+        fv.aggregate_columns(part, 0, nx, agg, mw, mh, 0.0, fx1, kx)
+    else:
+        fv.aggregate(src, 0, 0, nx, ny, agg, mw, mh, 0.0, fx1, 0.0, fy1, kx, ky)
     return agg.to_numpy()
 
 
 # --- downsampling that keeps what matters ------------------------------------------------------
 
+@pytest.mark.parametrize("two_pass", [False, True])
 @pytest.mark.parametrize("centre", [(1000.3, 2047.6), (4094.2, 0.8), (17.5, 3001.1)])
-def test_a_plume_one_node_wide_on_a_4096_grid_keeps_its_peak_in_a_1024_pixel_map(centre):
+def test_a_plume_one_node_wide_on_a_4096_grid_keeps_its_peak_in_a_1024_pixel_map(centre, two_pass):
     """The issue's test: 4096^2 nodes, 1024 x 1024 pixels, a plume of width one
     node (a Gaussian of sigma 0.5 node) anywhere: its pixel shows its peak
     node within 1 %. A bilinear sample at the pixel centres (what a
@@ -50,7 +56,7 @@ def test_a_plume_one_node_wide_on_a_4096_grid_keeps_its_peak_in_a_1024_pixel_map
     j = np.arange(n)[None, :]
     rho = np.exp(-((i - ci) ** 2 + (j - cj) ** 2) / (2 * 0.5 ** 2)).astype(np.float32)
     peak = float(rho.max())
-    agg = aggregated(rho, 1024, 1024)
+    agg = aggregated(rho, 1024, 1024, two_pass)
     p, q = np.unravel_index(np.argmax(np.abs(agg)), agg.shape)
     assert abs(agg[p, q] - peak) <= 0.01 * peak
     # the pixel is the one over the plume: x = i h, pixel p covers [p, p + 1) x 1/1024 of the domain
@@ -64,19 +70,33 @@ def test_a_plume_one_node_wide_on_a_4096_grid_keeps_its_peak_in_a_1024_pixel_map
     assert sampled.max() < 0.5 * peak or not far
 
 
-def test_every_node_falls_in_exactly_one_pixel():
-    """A spike at any node shows in one pixel and only there, with its value,
-    whatever the ratio of nodes to pixels (incl. the last row and column)."""
-    rng = np.random.default_rng(3)
-    nx, ny, mw, mh = 97, 61, 20, 13
-    nodes = [(0, 0), (nx - 1, ny - 1), (nx - 1, 0), (0, ny - 1)] + [tuple(rng.integers(0, (nx, ny)))
-                                                                   for _ in range(12)]
-    for i, j in nodes:
-        rho = np.zeros((nx, ny))
-        rho[i, j] = -2.5  # the sign is kept
-        agg = aggregated(rho, mw, mh)
-        assert np.count_nonzero(agg) == 1, (i, j)
-        assert agg.min() == -2.5
+@pytest.mark.parametrize("two_pass", [False, True])
+@pytest.mark.parametrize("n, size", [(300, 256), (513, 700), (1001, 640), (4096, 960)])
+def test_every_node_falls_in_exactly_one_pixel(n, size, two_pass):
+    """A spike at any node, the corners and edges included, shows in one
+    pixel and only there, with its value and sign, through the renderer's
+    own layout (pixels of at least one node: a zoom interpolates): the map's whole pixels fall short of the domain's right and
+    bottom edges by less than a pixel (4096^2 in a 960-pixel frame: 566
+    pixels of 7.24 nodes end at node 4093.2), and those nodes count too."""
+    sc = config.load(PAPER, [f"grid.nx={n}", f"grid.ny={n}", "render.view='field'", f"render.width={size}",
+                             f"render.height={size}"])
+    lay = fv.layout_of(sc)
+    rnd = fv.get_renderer(lay)
+    rng = np.random.default_rng(n)
+    nodes = [(0, 0), (n - 1, n - 1), (n - 1, 0), (0, n - 1), (n - 1, n // 2), (n // 3, 0)]
+    nodes += [tuple(rng.integers(0, n, 2)) for _ in range(4)]
+    rho = np.zeros((n, n))
+    for k, (i, j) in enumerate(nodes):
+        rho[i, j] = -1.0 - k  # distinct values, and the sign is kept
+    try:
+        rnd.two_pass = two_pass
+        rnd.upload(rho, lay)
+    finally:
+        rnd.two_pass = True
+    agg = rnd.view.to_numpy()
+    assert np.count_nonzero(agg) == len(nodes)
+    for k in range(len(nodes)):
+        assert np.count_nonzero(agg == -1.0 - k) == 1, nodes[k]
 
 
 def test_each_pixel_is_its_largest_node_and_a_zoom_interpolates():
@@ -177,6 +197,25 @@ def test_colours_follow_the_colourbar():
         assert np.abs(bottom - u8(cm.BLUE if low < 0 else cm.NEUTRAL)).max() <= 6
 
 
+def test_a_robot_s_dot_has_the_colour_of_the_release_bar_at_its_rate():
+    sc = scenario()
+    lay = fv.layout_of(sc)
+    top = 4e-3
+    u = np.array([0.0, 1e-4, 4e-4, 1.3e-3, 2.1e-3, 3.1e-3, 4e-3])  # none on a band's edge
+    pos = np.column_stack([np.linspace(0.1, 0.9, len(u)), np.full(len(u), 0.5)])
+    fs = fv.FieldScene(norm=cm.Norm(0.3, 0.02), signed=False, release_max=top, window=fv.window_of(sc))
+    img = fv.render_frame({"rho": np.zeros((31, 31)), "pos": pos, "release": u}, sc, fs=fs, text=False).astype(int)
+    rx0, rx1, ry0, ry1 = lay.release_bar
+    n0, n1 = lay.release_none
+    for k, (x, y) in enumerate(lay.to_px(pos)):
+        dot = img[int(y), int(x)]
+        if u[k] == 0:  # the grey swatch under the bar
+            bar = img[int(0.5 * (n0 + n1)), int(0.5 * (rx0 + rx1))]
+        else:  # the bar at u's height (the ticks' mapping: text.field_label_layer)
+            bar = img[int(np.clip(ry1 - u[k] / top * (ry1 - ry0), ry0 + 1, ry1 - 1)), int(0.5 * (rx0 + rx1))]
+        assert np.abs(dot - bar).max() <= 1, (k, u[k], dot, bar)
+
+
 def test_the_window_maps_a_robot_to_its_pixel_and_crops_the_rest():
     sc = scenario("render.window=[0.5, 1.0, 0.0, 0.5]")
     lay = fv.layout_of(sc)
@@ -226,6 +265,7 @@ def test_auto_picks_the_field_view_for_a_swarm_or_a_large_grid_and_the_paper_kee
     (["render.view='field'", "render.window=[0, 1.5, 0, 1]"], "render.window"),
     (["render.window=[0, 0.5, 0, 0.5]"], "render.window"),  # the paper's view has no window
     (["render.percentile=0"], "render.percentile"),
+    (["render.view='field'", "render.width=100", "render.height=100"], "render.width"),
 ])
 def test_bad_render_keys_are_refused_naming_the_key(sets, key):
     with pytest.raises(ConfigError) as e:

@@ -94,7 +94,8 @@ def palette_image(pal: np.ndarray):
 def reserved_field_colours(n_colours: int, signed: bool) -> np.ndarray:
     """The field view's reserved colours: its overlays and text, greys, the
     release ramp, then evenly spaced entries of its colour table (flat: no
-    shading), together at most 80 % of the palette (as reserved_colours)."""
+    shading) up to 80 % of the palette (build_palette keeps the first
+    n_colours - 2 of them where the fixed ones alone are more)."""
     cols = list(cm.INK.values()) + list(cm.FIELD_INK.values()) + [tx.TEXT, tx.MUTED, tuple(255 * v for v in shading.BG)]
     cols = np.vstack([np.asarray(cols, dtype=np.float64), cm.release_ramp(), np.linspace(40, 250, 8)[:, None].repeat(3, 1)])
     budget = int(0.8 * (n_colours - 1)) - len(cols)
@@ -196,9 +197,11 @@ class FrameRecorder(Tracker):
         self._row = 0
         t0 = time.perf_counter()
         self._warm_up_capture(sim)
-        self._capture(sim)
-        self._warm_up_draw()
         self.t_warm_up = time.perf_counter() - t0
+        self._capture(sim)
+        t0 = time.perf_counter()
+        self._warm_up_draw()
+        self.t_warm_up += time.perf_counter() - t0
 
     def _warm_up_capture(self, sim) -> None:
         """Compile the capture's kernels before the first step, as the
@@ -327,9 +330,11 @@ class FrameRecorder(Tracker):
             stats = self.row_stats.pop(frame.step)
             if self.n_sensors:
                 frame.sensor_sum, frame.safe_fraction = float(stats[0]), float(stats[1])
-            frame.mass, frame.release, frame.inside = float(stats[2]), stats[3], stats[4]
-            if len(stats[3]):
-                self.release_max = max(self.release_max, float(np.nanmax(stats[3], initial=0.0)))
+            if len(stats) > 2:  # (a checkpoint of an earlier version kept only the first two)
+                frame.mass, frame.release, frame.inside = float(stats[2]), stats[3], stats[4]
+                u = stats[3][np.isfinite(stats[3])]
+                if len(u):
+                    self.release_max = max(self.release_max, float(u.max()))
             self.numbers.append((frame.t, frame.sensor_sum, frame.safe_fraction))
             if self.norm is None:
                 self.pending.append((frame, n_trail, view))

@@ -32,76 +32,20 @@ import numpy as np
 import taichi as ti
 
 from ..config import FIELD_VIEW_ROBOTS
+from ..fields import from_numpy
 from ..runtime import cache
 from . import colormap as cm
 from . import text as tx
 from .canvas import Canvas, write_params
-from .layout import grid_step
+from .layout import FieldLayout, grid_step
 from .map2d import cell_edge_distance, ink_key
+from .raster import Frame, Scene
 from .shading import BG, L_EDGE, L_OBSTACLE, L_RING, L_ROBOT, L_SENSOR, L_SOURCE, N_Z_LEVELS, FrameParams, lut_colour
 from .view3d import line_alpha, pack
 
 L_CELL = 0  # cell edges, under every other overlay
 SENSOR_SPACING_PX = 8.0  # static sensors are drawn where neighbours are at least this far apart
 MOST_SENSORS_DRAWN = 65536  # and never more (8 px apart that fills a 2048-pixel map)
-
-
-@dataclass(frozen=True)
-class FieldLayout:
-    """Where everything goes in a width x height field-view frame of the
-    window (x0, x1, y0, y1) of an Lx x Ly domain."""
-
-    width: int
-    height: int
-    Lx: float
-    Ly: float
-    window: tuple[float, float, float, float]
-    title: str = ""  # the scenario's name, at the strip's left
-
-    @property
-    def ui(self) -> float:
-        """Pixel scale of markers and text: 1 at a 512-pixel frame side."""
-        return max(0.45, min(self.width, self.height) / 512)
-
-    @property
-    def header(self) -> int:
-        return max(18, round(0.06 * self.height))
-
-    @property
-    def map_box(self) -> tuple[int, int, int, int, float]:
-        """(x, y of the top-left pixel, width, height [px], pixels per world unit) of the map.
-
-        Pixel (p, q) of the map covers world x in x0 + [p, p + 1) / s and
-        y in y1 - [q + 1, q) / s: one scale on both axes, so the window keeps
-        its shape (the last pixel may end less than one pixel short of x1, y1).
-        """
-        ui = self.ui
-        left, right, top, bottom = 52 * ui, 200 * ui, self.header + 24 * ui, 38 * ui
-        aw, ah = self.width - left - right, self.height - top - bottom
-        x0, x1, y0, y1 = self.window
-        s = min(aw / (x1 - x0), ah / (y1 - y0))
-        mw, mh = max(2, int(s * (x1 - x0))), max(2, int(s * (y1 - y0)))
-        return int(left + (aw - mw) // 2), int(top + (ah - mh) // 2), mw, mh, s
-
-    def to_px(self, xy) -> np.ndarray:
-        """World (..., 2) -> pixel (..., 2) (the kernels' mapping, FrameParams.map_px)."""
-        mx, my, _, _, s = self.map_box
-        x0, _, _, y1 = self.window
-        xy = np.asarray(xy, dtype=np.float64)
-        return np.stack([mx + (xy[..., 0] - x0) * s, my + (y1 - xy[..., 1]) * s], -1)
-
-    @property
-    def colourbar(self) -> tuple[float, float, float, float]:
-        """The rho bar's box [px]."""
-        mx, my, mw, mh, _ = self.map_box
-        x0 = mx + mw + 22 * self.ui
-        return x0, x0 + 14 * self.ui, float(my), float(my + mh)
-
-    @property
-    def release_bar(self) -> tuple[float, float, float, float]:
-        cx0, cx1, cy0, cy1 = self.colourbar
-        x0 = cx1 + 80 * self.ui
-        return x0, x0 + 14 * self.ui, cy0, cy1
 
 
 @dataclass(frozen=True)
@@ -115,8 +59,9 @@ class FieldScene:
 
 
 def dot_radius_px(lay: FieldLayout, n_robots: int, area: float) -> float:
-    """A robot's dot: a fifth of the robots' mean spacing on screen, 1.5 to 4 ui
-    pixels, so that a swarm leaves most of the field in view."""
+    """A robot's dot: a fifth of the mean spacing on screen of the n_robots in
+    the window's area, 1.5 to 4 ui pixels, so that a swarm leaves most of the
+    field in view."""
     s = lay.map_box[4]
     spacing = s * math.sqrt(area / max(n_robots, 1))
     return float(np.clip(0.2 * spacing, 1.5 * lay.ui, 4.0 * lay.ui))
@@ -125,18 +70,39 @@ def dot_radius_px(lay: FieldLayout, n_robots: int, area: float) -> float:
 # --- kernels ------------------------------------------------------------------------
 
 @ti.func
-def node_span(a, b, closed, n):
-    """The node indices in [a, b) (node units), or in [a, b] where closed, within 0 .. n - 1.
+def node_span(a, b, outer_lo, outer_hi, n):
+    """The node indices in [a, b) (node units), within 0 .. n - 1.
 
     Neighbouring pixels compute their shared end the same way, so each node
-    falls in exactly one pixel; the pixel at the domain's far edge is closed,
-    so the last node belongs to it.
+    falls in exactly one pixel. An end on the window's edge (outer_lo,
+    outer_hi) is closed, with a tolerance of 1e-9 node, so the nodes on the
+    window's edges (the domain's boundary nodes) belong to a pixel too.
     """
     lo = ti.max(0, ti.cast(ti.ceil(a), ti.i32))
+    if outer_lo:
+        lo = ti.max(0, ti.cast(ti.ceil(a - 1e-9), ti.i32))
     hi = ti.min(n - 1, ti.cast(ti.ceil(b), ti.i32) - 1)
-    if closed:
+    if outer_hi:
         hi = ti.min(n - 1, ti.cast(ti.floor(b + 1e-9), ti.i32))
     return lo, hi
+
+
+@ti.func
+def column_span(p, mw, fx0, fx1, kx, nx):
+    """The node indices i of map column p: x in [fx0 + p kx, fx0 + (p + 1) kx), the last column to fx1."""
+    bx = fx0 + (p + 1) * kx
+    if p == mw - 1:
+        bx = fx1
+    return node_span(fx0 + p * kx, bx, p == 0, p == mw - 1, nx)
+
+
+@ti.func
+def row_span(q, mh, fy0, fy1, ky, ny):
+    """The node indices j of map row q (from the top): y in [fy1 - (q + 1) ky, fy1 - q ky), the bottom row from fy0."""
+    bot = fy1 - (q + 1) * ky
+    if q == mh - 1:
+        bot = fy0
+    return node_span(bot, fy1 - q * ky, q == mh - 1, q == 0, ny)
 
 
 @ti.func
@@ -150,17 +116,19 @@ def larger(v, w):
 
 @ti.kernel
 def aggregate(rho: ti.template(), b: ti.i32, parity: ti.i32, nx: ti.i32, ny: ti.i32, agg: ti.template(),
-              mw: ti.i32, mh: ti.i32, fx0: ti.f64, fy1: ti.f64, kx: ti.f64, ky: ti.f64):
+              mw: ti.i32, mh: ti.i32, fx0: ti.f64, fx1: ti.f64, fy0: ti.f64, fy1: ti.f64, kx: ti.f64, ky: ti.f64):
     """agg[p, q] = the value of largest |rho[b, parity]| among the nodes map pixel (p, q) covers.
 
-    In node indices, pixel p covers x in [fx0 + p kx, fx0 + (p + 1) kx) and
-    pixel q (from the top) y in [fy1 - (q + 1) ky, fy1 - q ky), kx and ky
-    nodes per pixel (node_span). A pixel that covers no node (kx or ky < 1:
-    a window zoomed in past the grid) takes the bilinear value at its centre.
-    Where every pixel covers nodes, aggregate_rows then aggregate_columns
-    give the same values (tests/test_fieldview.py) in one read of the field
-    in memory order: this kernel reads a pixel's block, a few nodes of each of
-    many rows.
+    The window is [fx0, fx1] x [fy0, fy1] in node indices, kx and ky nodes a
+    pixel: pixel p covers x in [fx0 + p kx, fx0 + (p + 1) kx) and pixel q
+    (from the top) y in [fy1 - (q + 1) ky, fy1 - q ky); the last column
+    reaches fx1 and the bottom row fy0, which the map's whole pixels may fall
+    short of by less than a pixel (column_span, row_span). A pixel that
+    covers no node (kx or ky < 1: a window zoomed in past the grid) takes the
+    bilinear value at its centre. Where every pixel covers nodes,
+    aggregate_rows then aggregate_columns give the same values
+    (tests/test_fieldview.py) in one read of the field in memory order: this
+    kernel reads a pixel's block, a few nodes of each of many rows.
     """
     for k in range(mw * mh):
         p = k // mh
@@ -169,8 +137,8 @@ def aggregate(rho: ti.template(), b: ti.i32, parity: ti.i32, nx: ti.i32, ny: ti.
         bx = fx0 + (p + 1) * kx
         top = fy1 - q * ky
         bot = fy1 - (q + 1) * ky
-        i_lo, i_hi = node_span(ax, bx, p == mw - 1, nx)
-        j_lo, j_hi = node_span(bot, top, q == 0, ny)
+        i_lo, i_hi = column_span(p, mw, fx0, fx1, kx, nx)
+        j_lo, j_hi = row_span(q, mh, fy0, fy1, ky, ny)
         v = ti.f64(0.0)
         if i_lo <= i_hi and j_lo <= j_hi:
             v = ti.cast(rho[b, parity, i_lo, j_lo], ti.f64)
@@ -191,15 +159,15 @@ def aggregate(rho: ti.template(), b: ti.i32, parity: ti.i32, nx: ti.i32, ny: ti.
 
 @ti.kernel
 def aggregate_rows(rho: ti.template(), b: ti.i32, parity: ti.i32, ny: ti.i32, part: ti.template(), i0: ti.i32,
-                   i1: ti.i32, mh: ti.i32, fy1: ti.f64, ky: ti.f64):
-    """part[i - i0, q] = the value of largest |rho[b, parity, i, j]| over pixel row q's nodes j, i0 <= i < i1.
+                   i1: ti.i32, mh: ti.i32, fy0: ti.f64, fy1: ti.f64, ky: ti.f64):
+    """part[i - i0, q] = the value of largest |rho[b, parity, i, j]| over map row q's nodes j, i0 <= i < i1.
 
     aggregate's first pass where every pixel covers nodes: one thread a node
     row, read once in memory order, whatever the nodes per pixel.
     """
     for i in range(i0, i1):
         for q in range(mh):
-            j_lo, j_hi = node_span(fy1 - (q + 1) * ky, fy1 - q * ky, q == 0, ny)
+            j_lo, j_hi = row_span(q, mh, fy0, fy1, ky, ny)
             v = ti.cast(rho[b, parity, i, j_lo], ti.f64)
             for j in range(j_lo + 1, j_hi + 1):
                 v = larger(v, ti.cast(rho[b, parity, i, j], ti.f64))
@@ -208,12 +176,12 @@ def aggregate_rows(rho: ti.template(), b: ti.i32, parity: ti.i32, ny: ti.i32, pa
 
 @ti.kernel
 def aggregate_columns(part: ti.template(), i0: ti.i32, nx: ti.i32, agg: ti.template(), mw: ti.i32, mh: ti.i32,
-                      fx0: ti.f64, kx: ti.f64):
-    """agg[p, q] = the value of largest |part[i - i0, q]| over pixel column p's nodes i: the second pass."""
+                      fx0: ti.f64, fx1: ti.f64, kx: ti.f64):
+    """agg[p, q] = the value of largest |part[i - i0, q]| over map column p's nodes i: the second pass."""
     for k in range(mw * mh):
         p = k // mh
         q = k % mh
-        i_lo, i_hi = node_span(fx0 + p * kx, fx0 + (p + 1) * kx, p == mw - 1, nx)
+        i_lo, i_hi = column_span(p, mw, fx0, fx1, kx, nx)
         v = part[i_lo - i0, q]
         for i in range(i_lo + 1, i_hi + 1):
             v = larger(v, part[i - i0, q])
@@ -232,11 +200,15 @@ def table_position(fp, v, sequential):
 
 @ti.kernel
 def shade_field(agg: ti.template(), mx: ti.i32, my: ti.i32, mw: ti.i32, mh: ti.i32, lut: ti.template(),
-                sequential: ti.i32, ramp: ti.template(), rx0: ti.f64, rx1: ti.f64,
+                sequential: ti.i32, ramp: ti.template(), rx0: ti.f64, rx1: ti.f64, ny0: ti.f64, ny1: ti.f64,
                 frame_ink: ti.types.vector(3, ti.f32), frame: ti.template(), img: ti.template(), W: ti.i32,
                 H: ti.i32):
     """The frame's base: the map's pixels from agg, the rho bar from the table,
-    the release bar from ramp (rx1 <= rx0: none), thin frames, white elsewhere."""
+    the release bar from ramp (rx1 <= rx0: none) and under it, rows [ny0, ny1],
+    the swatch of u = 0, thin frames, white elsewhere.
+
+    The release bar's level at height up in (0, 1] is release_level's of
+    u = up x release_max: 1 + floor(up (n - 1)), at most n - 1."""
     fp = frame[None]
     n_ramp = ti.static(ramp.shape[0])
     for py in range(H):
@@ -257,8 +229,10 @@ def shade_field(agg: ti.template(), mx: ti.i32, my: ti.i32, mw: ti.i32, mh: ti.i
             if bar_row and cbx0 <= qx <= cbx1:
                 c = lut_colour(lut, 2.0 * up - 1.0)
             elif bar_row and rx0 <= qx <= rx1:
-                k = ti.math.clamp(ti.cast(ti.floor(up * n_ramp), ti.i32), 0, n_ramp - 1)
+                k = 1 + ti.math.clamp(ti.cast(ti.floor(up * (n_ramp - 1)), ti.i32), 0, n_ramp - 2)
                 c = ti.Vector([ramp[k, 0], ramp[k, 1], ramp[k, 2]], dt=ti.f32)
+            elif ny0 <= qy <= ny1 and rx0 <= qx <= rx1:
+                c = ti.Vector([ramp[0, 0], ramp[0, 1], ramp[0, 2]], dt=ti.f32)
             elif bar_frame_row and (cbx0 - 1.5 <= qx <= cbx1 + 1.5 or rx0 - 1.5 <= qx <= rx1 + 1.5 and rx1 > rx0):
                 c = frame_ink
             img[py, px] = pack(c)
@@ -307,18 +281,19 @@ class FieldRenderer(Canvas):
         x0, x1, y0, y1 = lay.window
         s = lay.map_box[4]
         hx, hy = lay.Lx / (nx - 1), lay.Ly / (ny - 1)
-        fx0, fy1, kx, ky = x0 / hx, y1 / hy, 1.0 / (s * hx), 1.0 / (s * hy)
+        fx0, fx1, fy0, fy1 = x0 / hx, x1 / hx, y0 / hy, y1 / hy
+        kx, ky = 1.0 / (s * hx), 1.0 / (s * hy)
         if kx < 1 or ky < 1 or not self.two_pass:
-            aggregate(rho_field, b, parity, nx, ny, self.view, self.mw, self.mh, fx0, fy1, kx, ky)
+            aggregate(rho_field, b, parity, nx, ny, self.view, self.mw, self.mh, fx0, fx1, fy0, fy1, kx, ky)
             return
-        # the node rows the map's columns cover: from the first pixel's first to the last one's last
-        i0 = max(0, math.ceil(fx0))
-        i1 = min(nx, math.floor(fx0 + self.mw * kx + 1e-9) + 1)
+        # the node rows the map's columns cover: the first column's first to the last one's last (column_span)
+        i0 = max(0, math.ceil(fx0 - 1e-9))
+        i1 = min(nx, math.floor(fx1 + 1e-9) + 1)
         part = self._parts.get((i1 - i0, self.mh))
         if part is None:
             part = self._parts[(i1 - i0, self.mh)] = ti.field(ti.f64, shape=(i1 - i0, self.mh))
-        aggregate_rows(rho_field, b, parity, ny, part, i0, i1, self.mh, fy1, ky)
-        aggregate_columns(part, i0, nx, self.view, self.mw, self.mh, fx0, kx)
+        aggregate_rows(rho_field, b, parity, ny, part, i0, i1, self.mh, fy0, fy1, ky)
+        aggregate_columns(part, i0, nx, self.view, self.mw, self.mh, fx0, fx1, kx)
 
     def upload(self, rho: np.ndarray, lay: FieldLayout) -> None:
         """The map's pixels from a plain (nx, ny) array."""
@@ -328,8 +303,6 @@ class FieldRenderer(Canvas):
         src = self._src.get(rho.shape)
         if src is None:
             src = self._src[rho.shape] = ti.field(ti.f64, shape=(1, 1) + rho.shape)
-        from ..fields import from_numpy
-
         from_numpy(src, rho[None, None])
         self.resample(src, 0, 0, lay)
 
@@ -368,7 +341,7 @@ class FieldRenderer(Canvas):
             self._labels_key = key
         mx, my, mw, mh, _ = lay.map_box
         rx0, rx1 = lay.release_bar[:2] if len(frame.pos) else (0.0, 0.0)
-        shade_field(self.view, mx, my, mw, mh, self.lut, int(not fs.signed), self.ramp, rx0, rx1,
+        shade_field(self.view, mx, my, mw, mh, self.lut, int(not fs.signed), self.ramp, rx0, rx1, *lay.release_none,
                     [v / 255.0 for v in cm.INK["frame"]], self.params, self.img, self.W, self.H)
         pos = np.asarray(frame.pos, dtype=np.float64).reshape(-1, 2)
         box = (mx, mx + mw, my, my + mh)
@@ -419,7 +392,7 @@ class FieldRenderer(Canvas):
                 segs.append(np.array([[p[0] + a * dx, p[1] + a * dy, p[0] + b * dx, p[1] + b * dy, 1.6 * ui, src,
                                        L_SOURCE, 0]]))
         if len(pos):
-            rad = dot_radius_px(lay, len(pos), area)
+            rad = dot_radius_px(lay, max(1, int(np.count_nonzero(in_window(pos, fs.window)))), area)
             ramp = [self._colour(c) for c in cm.release_ramp()]
             level = release_level(frame.release, fs.release_max, len(pos))
             edge = self._colour(cm.FIELD_INK["robot_edge"])
@@ -456,6 +429,7 @@ def window_of(sc) -> tuple[float, float, float, float]:
 
 
 def layout_of(sc) -> FieldLayout:
+    """The field view's layout of a scenario (config's validation has checked that its map fits)."""
     return FieldLayout(sc.render.width, sc.render.height, sc.grid.Lx, sc.grid.Ly, window_of(sc), sc.name)
 
 
@@ -475,7 +449,8 @@ def field_scene(sc, views, release_max: float) -> FieldScene:
     norm = cm.percentile_norm(sc, views)
     low = min((float(np.min(v)) for v in views), default=0.0)
     return FieldScene(norm=norm, signed=low < -cm.SIGNED_FRACTION * norm.vmax,
-                      release_max=cm.nice_ceil(release_max) if release_max > 0 else 0.0, window=window_of(sc))
+                      release_max=cm.nice_ceil(release_max) if 0 < release_max < math.inf else 0.0,
+                      window=window_of(sc))
 
 
 def render_frame(data: dict, sc, fs: FieldScene | None = None, text: bool = True) -> np.ndarray:
@@ -487,8 +462,6 @@ def render_frame(data: dict, sc, fs: FieldScene | None = None, text: bool = True
     fs: the colour range and tables; default field_scene of this one frame.
     Returns (height, width, 3) uint8.
     """
-    from .raster import Frame, Scene
-
     lay = layout_of(sc)
     rnd = get_renderer(lay)
     rnd.upload(data["rho"], lay)

@@ -1,5 +1,7 @@
-"""The geometry of a frame (NumPy, once per frame size): panel boxes, the 3D
-view's projection, the colour bar, grid and tick steps, the robots' size."""
+"""The geometry of a frame (NumPy, once per frame size): the paper view's
+panel boxes, 3D projection and colour bar (Layout); the field view's map,
+bars and strip (FieldLayout); grid and tick steps, the robots' size. No
+Taichi: config's validation lays a field view out before a run."""
 
 import math
 from dataclasses import dataclass
@@ -112,6 +114,76 @@ class Layout:
         r, u, f = self.camera()
         v = -f + 0.9 * np.array([0.0, 0.0, 1.0]) - 0.5 * r
         return v / np.linalg.norm(v)
+
+
+@dataclass(frozen=True)
+class FieldLayout:
+    """Where everything goes in a width x height field-view frame of the
+    window (x0, x1, y0, y1) of an Lx x Ly domain."""
+
+    width: int
+    height: int
+    Lx: float
+    Ly: float
+    window: tuple[float, float, float, float]
+    title: str = ""  # the scenario's name, at the strip's left
+
+    @property
+    def ui(self) -> float:
+        """Pixel scale of markers and text: 1 at a 512-pixel frame side."""
+        return max(0.45, min(self.width, self.height) / 512)
+
+    @property
+    def header(self) -> int:
+        return max(18, round(0.06 * self.height))
+
+    @property
+    def map_box(self) -> tuple[int, int, int, int, float]:
+        """(x, y of the top-left pixel, width, height [px], pixels per world unit) of the map.
+
+        Pixel (p, q) of the map covers world x in x0 + [p, p + 1) / s and
+        y in y1 - [q + 1, q) / s: one scale on both axes, so the window keeps
+        its shape. The whole pixels may fall short of x1 and y0 by less than a
+        pixel; the last column and the bottom row take those nodes too
+        (aggregate).
+        """
+        ui = self.ui
+        left, right, top, bottom = 52 * ui, 200 * ui, self.header + 24 * ui, 38 * ui
+        aw, ah = self.width - left - right, self.height - top - bottom
+        x0, x1, y0, y1 = self.window
+        s = min(aw / (x1 - x0), ah / (y1 - y0))
+        mw, mh = max(2, int(s * (x1 - x0))), max(2, int(s * (y1 - y0)))
+        return int(left + (aw - mw) // 2), int(top + (ah - mh) // 2), mw, mh, s
+
+    def to_px(self, xy) -> np.ndarray:
+        """World (..., 2) -> pixel (..., 2) (the kernels' mapping, FrameParams.map_px)."""
+        mx, my, _, _, s = self.map_box
+        x0, _, _, y1 = self.window
+        xy = np.asarray(xy, dtype=np.float64)
+        return np.stack([mx + (xy[..., 0] - x0) * s, my + (y1 - xy[..., 1]) * s], -1)
+
+    @property
+    def colourbar(self) -> tuple[float, float, float, float]:
+        """The rho bar's box [px]."""
+        mx, my, mw, mh, _ = self.map_box
+        x0 = mx + mw + 22 * self.ui
+        return x0, x0 + 14 * self.ui, float(my), float(my + mh)
+
+    @property
+    def release_bar(self) -> tuple[float, float, float, float]:
+        """The release bar's box [px]: u in (0, release_max], bottom to top."""
+        cx0, cx1, cy0, cy1 = self.colourbar
+        x0 = cx1 + 80 * self.ui
+        return x0, x0 + 14 * self.ui, cy0, cy1
+
+    @property
+    def release_none(self) -> tuple[float, float]:
+        """The rows [px] of the grey swatch under the release bar: u = 0."""
+        cy1 = self.colourbar[3]
+        return cy1 + 8 * self.ui, cy1 + 18 * self.ui
+
+
+MIN_MAP_PX = 32  # the smallest map side a field-view frame may leave (config's validation)
 
 
 def grid_step(L: float) -> float:

@@ -115,7 +115,7 @@ def field_annotate(im: Image.Image, lay, frame) -> None:
         parts.append(f"inside an obstacle: {int(np.count_nonzero(frame.inside))}")
     f = font(12 * ui)
     text = "    ".join(parts)
-    # after the title (the label layer's), and never past the right edge
+    # right-aligned, but never over the title (the label layer's) at the left
     title_end = 6 * ui + d.textlength(lay.title, font=font(10.5 * ui)) + 24 * ui
     x = max(title_end, lay.width - 8 * ui - d.textlength(text, font=f))
     d.text((x, lay.header / 2), text, fill=TEXT, font=f, anchor="lm")
@@ -163,6 +163,8 @@ def field_label_layer(lay, scene, fs, n_robots: int) -> np.ndarray:
             d.line([(rx1 + 1, y), (rx1 + 4 * ui, y)], fill=MUTED + (255,), width=1)
             d.text((rx1 + 6 * ui, y), fmt(v), fill=MUTED + (255,), font=small, anchor="lm")
         d.text((rx0, ry0 - 7 * ui), "release, mass/s", fill=TEXT + (255,), font=small, anchor="lb")
+        n0, n1 = lay.release_none
+        d.text((rx1 + 6 * ui, 0.5 * (n0 + n1)), "none", fill=MUTED + (255,), font=small, anchor="lm")
     _segment_key(d, scene, mx + mw, my - 3 * ui, small, ui)
     return np.asarray(im)
 

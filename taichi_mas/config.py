@@ -584,6 +584,7 @@ def _coerce(typ, val, key: str, source: str):
 
 FIELD_VIEW_ROBOTS = 64  # render.view = "auto": more robots than this get the field view
 FIELD_VIEW_NODES = 1024 * 1024  # and so do grids of more nodes than this
+FIELD_MIN_FRAME = (400, 300)  # the smallest frame whose field view keeps its bars and labels apart
 
 
 def render_view(sc) -> str:
@@ -934,12 +935,21 @@ def validate(sc: Scenario) -> None:
             raise ConfigError(f"{s}: render.window needs the field view: set render.view = 'field'",
                               key=("render.window", "render.view"))
     if render_view(sc) == "field":
+        for k, v, lo in (("render.width", rd.width, FIELD_MIN_FRAME[0]), ("render.height", rd.height,
+                                                                          FIELD_MIN_FRAME[1])):
+            if v < lo:
+                raise ConfigError(f"{s}: {k} = {v} is too small for the field view, whose bars and labels need "
+                                  f"a frame of at least {FIELD_MIN_FRAME[0]} x {FIELD_MIN_FRAME[1]} pixels; set "
+                                  f"{k} >= {lo}", key=k)
         w = tuple(rd.window) if rd.window else (0.0, sc.grid.Lx, 0.0, sc.grid.Ly)
-        _, _, mw, mh, scale = FieldLayout(rd.width, rd.height, sc.grid.Lx, sc.grid.Ly, w).map_box
-        if scale <= 0 or min(mw, mh) < MIN_MAP_PX:
+        lay = FieldLayout(rd.width, rd.height, sc.grid.Lx, sc.grid.Ly, w)
+        _, _, mw, mh, scale = lay.map_box
+        if scale <= 0 or min(mw, mh) < MIN_MAP_PX:  # a window of an extreme shape
+            # the side that sets the scale is the one to raise
+            k = "render.width" if scale == lay.width_scale else "render.height"
             raise ConfigError(f"{s}: render.width x render.height = {rd.width} x {rd.height} leaves the field "
-                              f"view's map {max(mw, 0)} x {max(mh, 0)} pixels (at least {MIN_MAP_PX} a side); make "
-                              "the frame larger, e.g. 640 x 512", key=("render.width", "render.height"))
+                              f"view's map {max(mw, 0)} x {max(mh, 0)} pixels (at least {MIN_MAP_PX} a side); "
+                              f"raise {k}, or give render.window a shape nearer the frame's", key=k)
     if not 2 <= rd.palette_colors <= 256:
         raise ConfigError(f"{s}: render.palette_colors must be in 2..256", key=f"render.palette_colors")
     _choice(s, "run.engine", sc.run.engine, CHOICES["run.engine"])

@@ -264,7 +264,8 @@ def one_screen(summary: dict, info: dict, out: Path | None = None, files: list |
         shares = (f"; {100 * sh['total']:.0f} % of the stepping time: "
                   + ", ".join(f"{k} {100 * sh[k]:.0f} %" for k in RENDER_PARTS) if sh else "")
         warm = info["render"].get("warm_up_s")
-        lines.append(f"animation       {r['path']} ({r['frames']} frames, {r['bytes'] / 1e6:.2f} MB, "
+        view = f"{r['view']} view, " if r.get("view") else ""
+        lines.append(f"animation       {r['path']} ({view}{r['frames']} frames, {r['bytes'] / 1e6:.2f} MB, "
                      f"{info['render']['ms_per_frame']:.1f} ms/frame{shares}"
                      + (f"; compiling its kernels before the run {warm:.2f} s" if warm else "") + ")")
     if out is not None:

@@ -41,7 +41,7 @@ def outputs(d: Path) -> dict:
 
 # both views of the animation: each keeps its own state across the checkpoint (the field
 # view: its aggregated frames, colour tables and the largest release rate so far)
-VIEWS = {"paper": [], "field": ["--set", "render.view=field"]}
+VIEWS = {"paper": [], "field": ["--set", "render.view=field", "--set", "render.width=400", "--set", "render.height=300"]}
 
 
 @pytest.fixture(scope="module", params=sorted(VIEWS))

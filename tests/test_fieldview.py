@@ -71,7 +71,7 @@ def test_a_plume_one_node_wide_on_a_4096_grid_keeps_its_peak_in_a_1024_pixel_map
 
 
 @pytest.mark.parametrize("two_pass", [False, True])
-@pytest.mark.parametrize("n, size", [(300, 256), (513, 700), (1001, 640), (4096, 960)])
+@pytest.mark.parametrize("n, size", [(300, 400), (513, 700), (1001, 640), (4096, 960)])
 def test_every_node_falls_in_exactly_one_pixel(n, size, two_pass):
     """A spike at any node, the corners and edges included, shows in one
     pixel and only there, with its value and sign, through the renderer's
@@ -265,7 +265,9 @@ def test_auto_picks_the_field_view_for_a_swarm_or_a_large_grid_and_the_paper_kee
     (["render.view='field'", "render.window=[0, 1.5, 0, 1]"], "render.window"),
     (["render.window=[0, 0.5, 0, 0.5]"], "render.window"),  # the paper's view has no window
     (["render.percentile=0"], "render.percentile"),
-    (["render.view='field'", "render.width=100", "render.height=100"], "render.width"),
+    (["render.view='field'", "render.width=100", "render.height=2000"], "render.width"),
+    (["render.view='field'", "render.width=2000", "render.height=120"], "render.height"),
+    (["render.view='field'", "render.window=[0, 1, 0, 0.01]"], "render.width"),  # a sliver 7 px tall: wider helps
 ])
 def test_bad_render_keys_are_refused_naming_the_key(sets, key):
     with pytest.raises(ConfigError) as e:

@@ -151,7 +151,7 @@ def choose_norm(sc, max_abs: float) -> Norm:
     return Norm(vmax=float(vmax), linthresh=float(lin))
 
 
-SIGNED_FRACTION = 1e-3  # the field view turns diverging where a pixel is below -this x vmax (an overdose shows)
+SIGNED_FRACTION = 1e-3  # without a safe band below 0, the field view turns diverging below -this x vmax
 
 
 def percentile_norm(sc, views) -> Norm:
@@ -204,6 +204,7 @@ FIELD_INK = {
     "inside": (255, 190, 0),  # a ring around a robot inside an obstacle
     "moving_sensor": (0, 150, 170),  # sensors that move or are steered; static ones are INK["sensor"]
     "robot_edge": (30, 30, 30),
+    "cell": (130, 130, 130),  # cell edges: lighter than the map's frame, so they do not read as a border
 }
 # the field view's robots, coloured by release rate: grey for none, then pale to dark green
 # up to the run's largest (hues the field's tables have not)

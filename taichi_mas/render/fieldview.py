@@ -53,7 +53,7 @@ class FieldScene:
     """What stays the same in every frame of a field-view run (beside raster.Scene)."""
 
     norm: cm.Norm
-    signed: bool  # the diverging table: some frame goes below -SIGNED_FRACTION vmax
+    signed: bool  # the diverging table: some pixel of some frame is overdosed (field_scene)
     release_max: float  # the release bar's top [mass/s]
     window: tuple[float, float, float, float]
 
@@ -347,7 +347,7 @@ class FieldRenderer(Canvas):
         box = (mx, mx + mw, my, my + mh)
         if 2 <= len(pos) <= FIELD_VIEW_ROBOTS:
             rpos, n_r = self._items("rpos", pos)
-            ink_cell_edges(rpos, n_r, self._colour(cm.INK["voronoi"]), 0.6 * lay.ui, self.ink, self.params, *box)
+            ink_cell_edges(rpos, n_r, self._colour(cm.FIELD_INK["cell"]), 0.5 * lay.ui, self.ink, self.params, *box)
         self._ink(*self._overlays(lay, scene, fs, frame, pos), box)
         im = self._finish()
         if text:
@@ -448,7 +448,9 @@ def field_scene(sc, views, release_max: float) -> FieldScene:
     """The run's fixed colour range and tables, from the frames' aggregated pixels."""
     norm = cm.percentile_norm(sc, views)
     low = min((float(np.min(v)) for v in views), default=0.0)
-    return FieldScene(norm=norm, signed=low < -cm.SIGNED_FRACTION * norm.vmax,
+    # overdosed as the model says (below the safe band's floor, docs/model.md), where the band reaches below 0
+    floor = sc.sensors.safe_min if sc.sensors.safe_min < 0 else -cm.SIGNED_FRACTION * norm.vmax
+    return FieldScene(norm=norm, signed=low < floor,
                       release_max=cm.nice_ceil(release_max) if 0 < release_max < math.inf else 0.0,
                       window=window_of(sc))
 

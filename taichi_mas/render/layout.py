@@ -147,13 +147,27 @@ class FieldLayout:
         pixel; the last column and the bottom row take those nodes too
         (aggregate).
         """
+        x0, x1, y0, y1 = self.window
+        s = min(self.width_scale, self.height_scale)
+        mw, mh = max(2, int(s * (x1 - x0))), max(2, int(s * (y1 - y0)))
+        (left, aw), (top, ah) = self._room
+        return int(left + (aw - mw) // 2), int(top + (ah - mh) // 2), mw, mh, s
+
+    @property
+    def _room(self):
+        """((left margin, width), (top margin, height)) [px] the map may take."""
         ui = self.ui
         left, right, top, bottom = 52 * ui, 200 * ui, self.header + 24 * ui, 38 * ui
-        aw, ah = self.width - left - right, self.height - top - bottom
-        x0, x1, y0, y1 = self.window
-        s = min(aw / (x1 - x0), ah / (y1 - y0))
-        mw, mh = max(2, int(s * (x1 - x0))), max(2, int(s * (y1 - y0)))
-        return int(left + (aw - mw) // 2), int(top + (ah - mh) // 2), mw, mh, s
+        return (left, self.width - left - right), (top, self.height - top - bottom)
+
+    @property
+    def width_scale(self) -> float:
+        """Pixels per world unit that fit the window's width into the map's room."""
+        return self._room[0][1] / (self.window[1] - self.window[0])
+
+    @property
+    def height_scale(self) -> float:
+        return self._room[1][1] / (self.window[3] - self.window[2])
 
     def to_px(self, xy) -> np.ndarray:
         """World (..., 2) -> pixel (..., 2) (the kernels' mapping, FrameParams.map_px)."""

@@ -107,12 +107,16 @@ def field_annotate(im: Image.Image, lay, frame) -> None:
         parts.append(f"mass = {frame.mass:.4g}")
     if frame.safe_fraction is not None:
         parts.append(f"safe sensors = {100 * frame.safe_fraction:.1f} %")
-    n = len(np.asarray(frame.pos).reshape(-1, 2))
-    if n and frame.release is not None:
-        k = int(np.count_nonzero(np.nan_to_num(np.asarray(frame.release)[:n]) > 0))
-        parts.append(f"releasing: {k} of {n} robots")
-    if frame.inside is not None and np.any(frame.inside):
-        parts.append(f"inside an obstacle: {int(np.count_nonzero(frame.inside))}")
+    pos = np.asarray(frame.pos, dtype=np.float64).reshape(-1, 2)
+    x0, x1, y0, y1 = lay.window
+    seen = (pos[:, 0] >= x0) & (pos[:, 0] <= x1) & (pos[:, 1] >= y0) & (pos[:, 1] <= y1)
+    whole = (x0, x1, y0, y1) == (0.0, lay.Lx, 0.0, lay.Ly)
+    where = "" if whole else " in view"  # a window: the robots it shows
+    if seen.any() and frame.release is not None:
+        k = int(np.count_nonzero((np.nan_to_num(np.asarray(frame.release)[:len(pos)]) > 0) & seen))
+        parts.append(f"releasing: {k} of {int(seen.sum())} robots{where}")
+    if frame.inside is not None and np.any(np.asarray(frame.inside)[:len(pos)] & seen):
+        parts.append(f"inside an obstacle: {int(np.count_nonzero(np.asarray(frame.inside)[:len(pos)] & seen))}")
     f = font(12 * ui)
     text = "    ".join(parts)
     # right-aligned, but never over the title (the label layer's) at the left

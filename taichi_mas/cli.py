@@ -196,17 +196,19 @@ def _dispatch(args) -> int:
             print("error: taichi-mas run needs a CONFIG (a scenario TOML), or --resume DIR to go on with an "
                   "interrupted run", file=sys.stderr)
             return 2
-        sc = cfg.load(args.config, args.overrides)
-        check_run(sc)
-        if sc.sweep:
-            warnings.warn(f"{args.config} has a [sweep] table, which `taichi-mas run` ignores: running its base "
-                          f"scenario only (`taichi-mas sweep {args.config} --out DIR` runs the members)")
-        _budget([[sc]], args.precision, render=not args.no_render and sc.render.enabled, checkpoint=True)
-        out = Path(args.out or Path("out") / Path(args.config).stem)
-        if not args.discard_checkpoint:
-            ckpt.refuse_unfinished(out)
-        out = prepare_out(out)
-        runtime.init(args.arch, args.precision, seed=sc.run.seed, fast_math=args.fast_math)
+        # before the run's own handling starts (Taichi's start-up takes a second): nothing is saved yet
+        with interrupt.labelled("while starting; nothing was saved"):
+            sc = cfg.load(args.config, args.overrides)
+            check_run(sc)
+            if sc.sweep:
+                warnings.warn(f"{args.config} has a [sweep] table, which `taichi-mas run` ignores: running its "
+                              f"base scenario only (`taichi-mas sweep {args.config} --out DIR` runs the members)")
+            _budget([[sc]], args.precision, render=not args.no_render and sc.render.enabled, checkpoint=True)
+            out = Path(args.out or Path("out") / Path(args.config).stem)
+            if not args.discard_checkpoint:
+                ckpt.refuse_unfinished(out)
+            out = prepare_out(out)
+            runtime.init(args.arch, args.precision, seed=sc.run.seed, fast_math=args.fast_math)
 
         res = run_scenario(sc, out, quiet=args.quiet, render=False if args.no_render else None, checkpoint=True)
         if not args.quiet:

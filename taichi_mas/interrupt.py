@@ -13,6 +13,7 @@ the steps begin), so a swallowed one still stops the command.
 Imports nothing of the package: it must load before Taichi does.
 """
 
+import contextlib
 import signal
 
 _signum = 0
@@ -51,6 +52,19 @@ def check(context: str = "") -> None:
     its message, "interrupted (SIGINT) " + context, says where and what was saved."""
     if _signum:
         raise KeyboardInterrupt(f"interrupted ({name()}) {context}" if context else "")
+
+
+@contextlib.contextmanager
+def labelled(context: str):
+    """An interrupt inside, raised bare (Python's own, in a slow import or
+    ti.init), gets the message "interrupted (SIGINT) " + context; one that
+    already says where it came from and what was saved keeps its own."""
+    try:
+        yield
+    except KeyboardInterrupt as e:
+        if str(e):
+            raise
+        raise KeyboardInterrupt(f"interrupted ({name()}) {context}") from None
 
 
 def name(default: int = signal.SIGINT) -> str:

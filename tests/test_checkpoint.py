@@ -205,3 +205,16 @@ def test_ctrl_c_at_start_up_stops_the_command_and_says_what_was_saved(tmp_path, 
     else:
         assert line.endswith("nothing was saved"), err
     assert not (d / "series.csv").exists()
+
+
+def test_a_bare_interrupt_while_starting_says_nothing_was_saved():
+    """Python's own KeyboardInterrupt, raised in a slow import or in ti.init before the
+    run's handling starts, gets the message the command prints (it was printed bare)."""
+    from taichi_mas import interrupt
+
+    with pytest.raises(KeyboardInterrupt, match=r"^interrupted \(SIGINT\) while starting; nothing was saved$"):
+        with interrupt.labelled("while starting; nothing was saved"):
+            raise KeyboardInterrupt()
+    with pytest.raises(KeyboardInterrupt, match=r"^interrupted \(SIGINT\) at step 5; x$"):  # its own message stays
+        with interrupt.labelled("while starting; nothing was saved"):
+            raise KeyboardInterrupt("interrupted (SIGINT) at step 5; x")

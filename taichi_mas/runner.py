@@ -65,14 +65,17 @@ def run_info_of(sim: Simulation) -> dict:
             "versions": versions()}
 
 
-RENDER_PARTS = ("capture", "draw", "encode")  # FrameRecorder's timings: view + read-back, frame kernels, GIF
+# FrameRecorder's timings: the view's kernels, the frame's kernels and text, the copies of both to the host, the GIF
+RENDER_PARTS = ("capture", "draw", "read_back", "encode")
 
 
 def render_shares(timing: dict, stepping_s: float) -> dict:
     """The animation's parts as shares of the stepping time (run_info.json's
-    render.share_of_stepping): capture (the field resampled to the view and
-    read back), draw (the frame's kernels and its read-back), encode (the
-    GIF or mp4), and their total; empty when no step took time."""
+    render.share_of_stepping): capture (the field resampled or aggregated to
+    the view), draw (the frame's kernels and text), read_back (the copies of
+    the view and of the frame to the host; on a GPU also the wait for their
+    kernels), encode (the GIF or mp4), and their total; empty when no step
+    took time."""
     if stepping_s <= 0:
         return {}
     shares = {k: timing[f"{k}_time_s"] / stepping_s for k in RENDER_PARTS}
@@ -262,7 +265,7 @@ def one_screen(summary: dict, info: dict, out: Path | None = None, files: list |
         r = s["render"]
         sh = info["render"].get("share_of_stepping") or {}
         shares = (f"; {100 * sh['total']:.0f} % of the stepping time: "
-                  + ", ".join(f"{k} {100 * sh[k]:.0f} %" for k in RENDER_PARTS) if sh else "")
+                  + ", ".join(f"{k.replace('_', '-')} {100 * sh[k]:.0f} %" for k in RENDER_PARTS) if sh else "")
         warm = info["render"].get("warm_up_s")
         view = f"{r['view']} view, " if r.get("view") else ""
         lines.append(f"animation       {r['path']} ({view}{r['frames']} frames, {r['bytes'] / 1e6:.2f} MB, "

@@ -368,6 +368,8 @@ def test_every_figure_is_drawn_from_the_files(tmp_path):
             r, step_s = res.run_info["render"], res.run_info["wall_time_s"]
             assert r["share_of_stepping"]["total"] == pytest.approx(r["render_time_s"] / step_s)
             assert r["share_of_stepping"]["draw"] == pytest.approx(r["draw_time_s"] / step_s)
+            parts = [r["share_of_stepping"][k] for k in ("capture", "draw", "read_back", "encode")]
+            assert sum(parts) == pytest.approx(r["share_of_stepping"]["total"]) and min(parts) > 0
             assert f"{100 * r['share_of_stepping']['total']:.0f} % of the stepping time: capture " in \
                 one_screen(res.summary, res.run_info, tmp_path / mode, res.files)
     assert res.summary["config"]["control"]["mode"] == "uncontrolled"
@@ -494,8 +496,10 @@ def test_metrics_png_of_several_runs_marks_each_reaction_time(tmp_path):
 def test_the_render_shares_are_of_the_stepping_time():
     from taichi_mas.runner import render_shares
 
-    t = {"capture_time_s": 0.1, "draw_time_s": 0.4, "encode_time_s": 0.5, "render_time_s": 1.0}
-    assert render_shares(t, 4.0) == pytest.approx({"capture": 0.025, "draw": 0.1, "encode": 0.125, "total": 0.25})
+    t = {"capture_time_s": 0.1, "draw_time_s": 0.3, "read_back_time_s": 0.1, "encode_time_s": 0.5,
+         "render_time_s": 1.0}
+    assert render_shares(t, 4.0) == pytest.approx({"capture": 0.025, "draw": 0.075, "read_back": 0.025,
+                                                   "encode": 0.125, "total": 0.25})
     assert render_shares(t, 0.0) == {}  # no step took time: no share to give
 
 
@@ -509,9 +513,10 @@ def test_a_resumed_animation_keeps_the_time_spent_before(tmp_path):
     sim = Simulation(sc)
     rec = FrameRecorder(sc, tmp_path, quiet=True)
     rec.initialize(sim)
-    rec.t_capture, rec.t_draw, rec.t_encode = 0.25, 1.5, 0.5
+    rec.t_capture, rec.t_draw, rec.t_readback, rec.t_encode = 0.25, 1.5, 0.125, 0.5
     again = FrameRecorder(sc, tmp_path, quiet=True)
     again.initialize(sim)
     again.restore_state(rec.checkpoint_state())
     t = again.report()[1]
-    assert (t["capture_time_s"], t["draw_time_s"], t["encode_time_s"], t["render_time_s"]) == (0.25, 1.5, 0.5, 2.25)
+    assert (t["capture_time_s"], t["draw_time_s"], t["read_back_time_s"], t["encode_time_s"],
+            t["render_time_s"]) == (0.25, 1.5, 0.125, 0.5, 2.375)

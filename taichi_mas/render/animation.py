@@ -160,6 +160,7 @@ class FrameRecorder(Tracker):
         self._rows_seen = 0  # rows of member 0 taken so far
         self.n_frames = 0
         self.t_capture = self.t_draw = self.t_encode = 0.0
+        self.t_readback = 0.0  # the captured views' and the frames' copies to the host (out of capture and draw)
         self.t_warm_up = 0.0  # compiling the kernels and one unseen frame, before the first step
         self.first_draw_s = 0.0
         self.bytes = 0
@@ -256,7 +257,7 @@ class FrameRecorder(Tracker):
     def report(self) -> tuple[dict, dict]:
         """(what the animation is, how long it took): the first is the same
         on every machine, the second is not."""
-        total = self.t_capture + self.t_draw + self.t_encode
+        total = self.t_capture + self.t_draw + self.t_readback + self.t_encode
         what = {
             "path": str(self.path),
             "view": self.view_kind,
@@ -271,6 +272,7 @@ class FrameRecorder(Tracker):
             "render_time_s": total,
             "capture_time_s": self.t_capture,
             "draw_time_s": self.t_draw,
+            "read_back_time_s": self.t_readback,
             "encode_time_s": self.t_encode,
             "first_draw_s": self.first_draw_s,
             "warm_up_s": self.t_warm_up,
@@ -280,7 +282,7 @@ class FrameRecorder(Tracker):
     # --- checkpoints (taichi_mas/checkpoint.py) ------------------------------------------------
     _STATE = ("pending", "pending_bytes", "encoded", "max_abs", "numbers", "waiting", "row_stats", "_rows_seen",
               "n_frames", "fixed_early", "_done", "_palette", "norm", "trail", "trail_n", "_chunks", "_row",
-              "first_draw_s", "t_capture", "t_draw", "t_encode", "fscene", "release_max")  # the timings too: a resumed run's shares
+              "first_draw_s", "t_capture", "t_draw", "t_readback", "t_encode", "fscene", "release_max")  # the timings too: a resumed run's shares
 
     def checkpoint_state(self) -> dict:
         """The frames so far and what the later ones need; an mp4 stream
@@ -315,11 +317,14 @@ class FrameRecorder(Tracker):
         frame = raster.Frame(t=t, pos=fields.to_numpy(st.pos)[0, :self.n_robots].copy(),
                              obstacles=obstacle_positions(self.sc, t), sources=source_positions(self.sc, t),
                              step=sim.n, sensors=mobile.positions(st) if st.moving_sensors else None)
+        t1 = time.perf_counter()
         view = fields.to_numpy(self.rnd.view)
+        t_back = time.perf_counter() - t1
+        self.t_readback += t_back
         if self.norm is None and self.flay is None:
             self.max_abs = max(self.max_abs, self.rnd.view_max_abs())
         self.waiting.append((frame, self.trail_n, view))
-        self.t_capture += time.perf_counter() - t0
+        self.t_capture += time.perf_counter() - t0 - t_back
         self._release_waiting()
 
     def _release_waiting(self) -> None:
@@ -421,6 +426,7 @@ class FrameRecorder(Tracker):
 
     def _draw(self, frame, n_trail, view):
         t0 = time.perf_counter()
+        back0 = self.rnd.t_readback
         if view is not None:
             fields.from_numpy(self.rnd.view, view)
         if self.fscene is not None:
@@ -431,7 +437,9 @@ class FrameRecorder(Tracker):
         dt = time.perf_counter() - t0
         if self.n_frames == 0 and not self.first_draw_s:
             self.first_draw_s = dt  # the kernels were compiled by _warm_up_draw
-        self.t_draw += dt
+        back = self.rnd.t_readback - back0  # the frame's copy to the host (Canvas._finish)
+        self.t_draw += dt - back
+        self.t_readback += back
         return im
 
     def _encode(self, im) -> None:

@@ -142,8 +142,9 @@ def _resume(args) -> int:
                                        f"(precision {payload['precision']}, arch {payload['arch']}"
                                        f"{', fast-math' if payload['fast_math'] else ''}"
                                        f"{'' if payload['render'] else ', no render'}); resume without it")
-    _budget([[sc]], payload["precision"], render=payload["render"], checkpoint=True)
-    runtime.init(payload["arch"], payload["precision"], seed=sc.run.seed, fast_math=payload["fast_math"])
+    with interrupt.labelled(f"while starting; the checkpoint in {d} is kept: taichi-mas run --resume {d} goes on"):
+        _budget([[sc]], payload["precision"], render=payload["render"], checkpoint=True)
+        runtime.init(payload["arch"], payload["precision"], seed=sc.run.seed, fast_math=payload["fast_math"])
     res = run_scenario(sc, d, quiet=args.quiet, render=payload["render"], resume=payload)
     if not args.quiet:
         print(one_screen(res.summary, res.run_info, d, res.files))
@@ -217,12 +218,13 @@ def _dispatch(args) -> int:
     if args.cmd == "paper":
         if args.config is None:
             args.config = shown_path(PAPER_CONFIG)
-        sc = cfg.load(args.config, args.overrides)
-        check_paper_config(sc, args.overrides)
-        _budget([[v] for v in variants(sc).values()], args.precision, render=not args.no_render)
-        if not args.calibrate:  # which writes nothing
-            prepare_out(args.out)
-        runtime.init(args.arch, args.precision, seed=sc.run.seed, fast_math=args.fast_math)
+        with interrupt.labelled("while starting; nothing was saved"):
+            sc = cfg.load(args.config, args.overrides)
+            check_paper_config(sc, args.overrides)
+            _budget([[v] for v in variants(sc).values()], args.precision, render=not args.no_render)
+            if not args.calibrate:  # which writes nothing
+                prepare_out(args.out)
+            runtime.init(args.arch, args.precision, seed=sc.run.seed, fast_math=args.fast_math)
         if args.calibrate:
             K, trail = calibrate(sc)
             for k, r in trail:

@@ -934,7 +934,7 @@ def validate(sc: Scenario) -> None:
         if render_view(sc) != "field":
             raise ConfigError(f"{s}: render.window needs the field view: set render.view = 'field'",
                               key=("render.window", "render.view"))
-    if render_view(sc) == "field":
+    if rd.enabled and render_view(sc) == "field":  # (a run that draws nothing has no frame to fit)
         for k, v, lo in (("render.width", rd.width, FIELD_MIN_FRAME[0]), ("render.height", rd.height,
                                                                           FIELD_MIN_FRAME[1])):
             if v < lo:
@@ -949,7 +949,8 @@ def validate(sc: Scenario) -> None:
             k = "render.width" if scale == lay.width_scale else "render.height"
             raise ConfigError(f"{s}: render.width x render.height = {rd.width} x {rd.height} leaves the field "
                               f"view's map {max(mw, 0)} x {max(mh, 0)} pixels (at least {MIN_MAP_PX} a side); "
-                              f"raise {k}, or give render.window a shape nearer the frame's", key=k)
+                              f"raise {k}, or give render.window a shape nearer the frame's",
+                              key=(k, "render.window") if rd.window else k)
     if not 2 <= rd.palette_colors <= 256:
         raise ConfigError(f"{s}: render.palette_colors must be in 2..256", key=f"render.palette_colors")
     _choice(s, "run.engine", sc.run.engine, CHOICES["run.engine"])

@@ -73,9 +73,10 @@ def render_shares(timing: dict, stepping_s: float) -> dict:
     """The animation's parts as shares of the stepping time (run_info.json's
     render.share_of_stepping): capture (the field resampled or aggregated to
     the view), draw (the frame's kernels and text), read_back (the copies of
-    the view and of the frame to the host; on a GPU also the wait for their
-    kernels), encode (the GIF or mp4), and their total; empty when no step
-    took time."""
+    the view and of the frame to the host, timed after their kernels have
+    finished), encode (the GIF or mp4), and their total; empty when no step
+    took time. Fixing the colour range and the GIF palette, once a run, is
+    in none of them."""
     if stepping_s <= 0:
         return {}
     shares = {k: timing[f"{k}_time_s"] / stepping_s for k in RENDER_PARTS}

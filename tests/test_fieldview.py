@@ -268,8 +268,15 @@ def test_auto_picks_the_field_view_for_a_swarm_or_a_large_grid_and_the_paper_kee
     (["render.view='field'", "render.width=100", "render.height=2000"], "render.width"),
     (["render.view='field'", "render.width=2000", "render.height=120"], "render.height"),
     (["render.view='field'", "render.window=[0, 1, 0, 0.01]"], "render.width"),  # a sliver 7 px tall: wider helps
+    (["render.view='field'", "render.window=[0, 0.01, 0, 1]"], "render.height"),  # 4 px wide: taller helps
 ])
 def test_bad_render_keys_are_refused_naming_the_key(sets, key):
     with pytest.raises(ConfigError) as e:
         config.load(PAPER, sets)
     assert key in str(e.value) and "\n" not in str(e.value)
+    assert e.value.keys[0] == key  # the key a --set is looked up by comes first
+
+
+def test_a_run_that_draws_nothing_is_not_held_to_the_field_view_s_frame():
+    sc = config.load(PAPER, ["render.view='field'", "render.width=320", "render.height=160", "render.enabled=false"])
+    assert sc.render.width == 320

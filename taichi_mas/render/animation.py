@@ -31,6 +31,7 @@ import time
 from pathlib import Path
 
 import numpy as np
+import taichi as ti
 
 from .. import engine, fields, mobile
 from ..config import render_view
@@ -317,6 +318,7 @@ class FrameRecorder(Tracker):
         frame = raster.Frame(t=t, pos=fields.to_numpy(st.pos)[0, :self.n_robots].copy(),
                              obstacles=obstacle_positions(self.sc, t), sources=source_positions(self.sc, t),
                              step=sim.n, sensors=mobile.positions(st) if st.moving_sensors else None)
+        ti.sync()  # the capture kernels' time stays the capture's (a GPU runs them asynchronously)
         t1 = time.perf_counter()
         view = fields.to_numpy(self.rnd.view)
         t_back = time.perf_counter() - t1

@@ -45,7 +45,7 @@ class Canvas:
         self._pal_dirty = True
         self.discs = self.rings = self.segs = self.rpos = None
         self._caps = {name: 0 for name in self.COLUMNS}
-        self.t_readback = 0.0  # [s] spent copying frames to the host (on a GPU: waiting for their kernels too)
+        self.t_readback = 0.0  # [s] spent copying frames to the host, after their kernels have finished
 
     def _colour(self, rgb) -> int:
         """The overlay palette's index of an RGB colour (0..255), added on first use."""
@@ -110,6 +110,7 @@ class Canvas:
         """Blend the overlays and labels over img; the frame, read back once, as a Pillow RGB image."""
         composite(self.img, self.ink, self.pal, self.labels, self.W, self.H)
         img = np.empty((self.H, self.W), dtype=np.uint32)
+        ti.sync()  # the kernels' time stays theirs (a GPU runs them asynchronously)
         t0 = time.perf_counter()
         copy_out(self.img, img)
         self.t_readback += time.perf_counter() - t0

@@ -280,3 +280,10 @@ def test_bad_render_keys_are_refused_naming_the_key(sets, key):
 def test_a_run_that_draws_nothing_is_not_held_to_the_field_view_s_frame():
     sc = config.load(PAPER, ["render.view='field'", "render.width=320", "render.height=160", "render.enabled=false"])
     assert sc.render.width == 320
+
+
+def test_the_window_holds_the_points_inside_it_and_on_its_edges():
+    """FieldLayout.in_window: what the strip counts as in view, and which sensors are drawn."""
+    lay = fv.layout_of(scenario("render.window=[0.5, 1.0, 0.0, 0.5]"))
+    pts = [[0.75, 0.25], [0.5, 0.0], [1.0, 0.5], [0.2, 0.8], [0.49, 0.25], [0.75, 0.51]]
+    assert lay.in_window(pts).tolist() == [True, True, True, False, False, False]

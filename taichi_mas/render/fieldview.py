@@ -365,9 +365,9 @@ class FieldRenderer(Canvas):
         moves = scene.sensor_moves
         if moves is None or len(moves) != len(q):
             moves = np.zeros(len(q), dtype=bool)
-        area = (fs.window[1] - fs.window[0]) * (fs.window[3] - fs.window[2])
+        area = (lay.window[1] - lay.window[0]) * (lay.window[3] - lay.window[2])
         if 0 < len(q) <= MOST_SENSORS_DRAWN:
-            inside = in_window(q, fs.window)
+            inside = lay.in_window(q)
             static, moving = q[inside & ~moves], q[inside & moves]
             if len(static) and s * math.sqrt(area / len(static)) >= SENSOR_SPACING_PX * ui:
                 c = self._colour(cm.INK["sensor"])
@@ -392,7 +392,7 @@ class FieldRenderer(Canvas):
                 segs.append(np.array([[p[0] + a * dx, p[1] + a * dy, p[0] + b * dx, p[1] + b * dy, 1.6 * ui, src,
                                        L_SOURCE, 0]]))
         if len(pos):
-            rad = dot_radius_px(lay, max(1, int(np.count_nonzero(in_window(pos, fs.window)))), area)
+            rad = dot_radius_px(lay, max(1, int(np.count_nonzero(lay.in_window(pos)))), area)
             ramp = [self._colour(c) for c in cm.release_ramp()]
             level = release_level(frame.release, fs.release_max, len(pos))
             edge = self._colour(cm.FIELD_INK["robot_edge"])
@@ -405,11 +405,6 @@ class FieldRenderer(Canvas):
                 rings.append(np.column_stack([hit, np.full((len(hit), 5), (rad + 2.5 * ui, 2.0 * ui, c, L_ROBOT, 0))]))
         return tuple(np.vstack(rows) if rows else np.zeros((0, self.COLUMNS[name]))
                      for name, rows in (("discs", discs), ("rings", rings), ("segs", segs)))
-
-
-def in_window(q: np.ndarray, window) -> np.ndarray:
-    x0, x1, y0, y1 = window
-    return (q[:, 0] >= x0) & (q[:, 0] <= x1) & (q[:, 1] >= y0) & (q[:, 1] <= y1)
 
 
 def release_level(release, release_max: float, n: int) -> np.ndarray:

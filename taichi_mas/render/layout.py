@@ -128,6 +128,12 @@ class FieldLayout:
     window: tuple[float, float, float, float]
     title: str = ""  # the scenario's name, at the strip's left
 
+    def in_window(self, xy) -> np.ndarray:
+        """(n,) bool: which of the world points (n, 2) lie in the window, its edges included."""
+        xy = np.asarray(xy, dtype=np.float64).reshape(-1, 2)
+        x0, x1, y0, y1 = self.window
+        return (xy[:, 0] >= x0) & (xy[:, 0] <= x1) & (xy[:, 1] >= y0) & (xy[:, 1] <= y1)
+
     @property
     def ui(self) -> float:
         """Pixel scale of markers and text: 1 at a 512-pixel frame side."""

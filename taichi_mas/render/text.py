@@ -108,9 +108,8 @@ def field_annotate(im: Image.Image, lay, frame) -> None:
     if frame.safe_fraction is not None:
         parts.append(f"safe sensors = {100 * frame.safe_fraction:.1f} %")
     pos = np.asarray(frame.pos, dtype=np.float64).reshape(-1, 2)
-    x0, x1, y0, y1 = lay.window
-    seen = (pos[:, 0] >= x0) & (pos[:, 0] <= x1) & (pos[:, 1] >= y0) & (pos[:, 1] <= y1)
-    whole = (x0, x1, y0, y1) == (0.0, lay.Lx, 0.0, lay.Ly)
+    seen = lay.in_window(pos)
+    whole = tuple(lay.window) == (0.0, lay.Lx, 0.0, lay.Ly)
     where = "" if whole else " in view"  # a window: the robots it shows
     if seen.any() and frame.release is not None:
         k = int(np.count_nonzero((np.nan_to_num(np.asarray(frame.release)[:len(pos)]) > 0) & seen))
